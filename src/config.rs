@@ -1,0 +1,155 @@
+//! Typed, validated TOML configuration. The CPU default (`configs/default.toml`) is embedded in
+//! the binary; `--config FILE` replaces it. Unknown keys and out-of-range values are rejected
+//! before any work starts, with an error naming the file, the key and the value.
+
+use serde::Deserialize;
+use std::path::Path;
+
+/// The embedded CPU default configuration.
+pub const DEFAULT_TOML: &str = include_str!("../configs/default.toml");
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {file}: {source}")]
+    Io { file: String, source: std::io::Error },
+    #[error("config {file}: {message}")]
+    Parse { file: String, message: String },
+    #[error("config {file}: key `{key}` = {value}: {reason}")]
+    Invalid { file: String, key: String, value: String, reason: String },
+}
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub sim: SimConfig,
+    pub render: RenderConfig,
+}
+
+/// Simulator and controller settings (`[sim]`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Physics steps per control step (control runs at 1 / (substeps · timestep) Hz).
+    pub substeps: usize,
+    /// Metres of target motion per unit of relative position action (CALVIN: 0.02).
+    pub max_rel_pos: f64,
+    /// Radians of target rotation per unit of relative orientation action (CALVIN: 0.05).
+    pub max_rel_orn: f64,
+    /// Speed limit on the joint targets, rad/s.
+    pub max_joint_vel: f64,
+    pub ik_iterations: usize,
+    /// Damping λ of the damped-least-squares IK.
+    pub ik_damping: f64,
+    /// Gain of the null-space pull toward the home posture.
+    pub ik_null_gain: f64,
+    pub workspace_min: [f64; 3],
+    pub workspace_max: [f64; 3],
+    /// Physics steps after a reset so that placed blocks come to rest.
+    pub settle_steps: usize,
+}
+
+/// Camera image sizes (`[render]`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RenderConfig {
+    pub static_size: u32,
+    pub gripper_size: u32,
+}
+
+impl Config {
+    /// The embedded CPU default.
+    pub fn default_cpu() -> Config {
+        Config::from_toml_str(DEFAULT_TOML, "<embedded configs/default.toml>")
+            .expect("the embedded default config is valid")
+    }
+
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
+        Config::from_toml_str(&text, &file)
+    }
+
+    /// Loads `path` if given, else the embedded default.
+    pub fn load_or_default(path: Option<&Path>) -> Result<Config, ConfigError> {
+        match path {
+            Some(p) => Config::load(p),
+            None => Ok(Config::default_cpu()),
+        }
+    }
+
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Config, ConfigError> {
+        let cfg: Config =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, value: String, reason: &str| {
+            Err(ConfigError::Invalid { file: file.into(), key: key.into(), value, reason: reason.into() })
+        };
+        let s = &self.sim;
+        if !(1..=64).contains(&s.substeps) {
+            return bad("sim.substeps", s.substeps.to_string(), "must be in 1..=64");
+        }
+        for (key, v) in [
+            ("sim.max_rel_pos", s.max_rel_pos),
+            ("sim.max_rel_orn", s.max_rel_orn),
+            ("sim.max_joint_vel", s.max_joint_vel),
+            ("sim.ik_damping", s.ik_damping),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, v.to_string(), "must be a positive finite number");
+            }
+        }
+        if !(s.ik_null_gain.is_finite() && (0.0..=1.0).contains(&s.ik_null_gain)) {
+            return bad("sim.ik_null_gain", s.ik_null_gain.to_string(), "must be in [0, 1]");
+        }
+        if !(1..=100).contains(&s.ik_iterations) {
+            return bad("sim.ik_iterations", s.ik_iterations.to_string(), "must be in 1..=100");
+        }
+        for k in 0..3 {
+            if !(s.workspace_min[k].is_finite() && s.workspace_max[k].is_finite())
+                || s.workspace_min[k] >= s.workspace_max[k]
+            {
+                return bad(
+                    "sim.workspace_min/workspace_max",
+                    format!("{:?} / {:?}", s.workspace_min, s.workspace_max),
+                    "need finite min < max on every axis",
+                );
+            }
+        }
+        for (key, v) in [("render.static_size", self.render.static_size), ("render.gripper_size", self.render.gripper_size)] {
+            if !(16..=1024).contains(&v) {
+                return bad(key, v.to_string(), "must be in 16..=1024 pixels");
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_is_valid() {
+        let c = Config::default_cpu();
+        assert_eq!(c.sim.substeps, 8);
+        assert_eq!(c.render.static_size, 200);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let text = DEFAULT_TOML.replace("substeps = 8", "substeps = 8\nsubstepz = 3");
+        let err = Config::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("x.toml") && err.contains("substepz"), "{err}");
+    }
+
+    #[test]
+    fn bad_value_is_named() {
+        let text = DEFAULT_TOML.replace("static_size = 200", "static_size = 3");
+        let err = Config::from_toml_str(&text, "y.toml").unwrap_err().to_string();
+        assert!(err.contains("render.static_size") && err.contains('3') && err.contains("y.toml"), "{err}");
+    }
+}

@@ -1,0 +1,9 @@
+//! dtamp: DTAMP (Diffused Task-Agnostic Milestone Planner) on a CALVIN-like MuJoCo tabletop.
+//!
+//! Data flow: `sim` (MuJoCo scene, controller, cameras) → `play` (scripted teleoperator) → `data`
+//! (HDF5 store) → `train` → `agent` → `eval`. See README.md.
+
+pub mod bench;
+pub mod cli;
+pub mod config;
+pub mod sim;

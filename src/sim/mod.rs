@@ -1,0 +1,13 @@
+//! The simulator: MuJoCo scene, robot control, cameras and state snapshots. Knows nothing of ML.
+
+pub mod env;
+pub mod math;
+pub mod render;
+pub mod robot;
+pub mod scene;
+pub mod state;
+
+pub use env::{Env, Images, SimError};
+pub use render::Camera;
+pub use scene::{Block, Part, Scene, TableLink};
+pub use state::SimState;
