@@ -4,14 +4,10 @@ use std::path::PathBuf;
 
 fn main() {
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR"));
-    let mujoco = std::env::var("MUJOCO_DYNAMIC_LINK_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| root.join(".native/mujoco"));
+    let mujoco =
+        std::env::var("MUJOCO_DYNAMIC_LINK_DIR").map(PathBuf::from).unwrap_or_else(|_| root.join(".native/mujoco"));
     if !mujoco.join("libmujoco.so").exists() {
-        println!(
-            "cargo::warning=MuJoCo not found in {}: run `bash tools/setup.sh` first",
-            mujoco.display()
-        );
+        println!("cargo::warning=MuJoCo not found in {}: run `bash tools/setup.sh` first", mujoco.display());
     }
     println!("cargo::rustc-link-arg=-Wl,-rpath,{}", mujoco.display());
     println!("cargo::rustc-link-lib=dylib=OSMesa");

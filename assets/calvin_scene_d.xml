@@ -76,7 +76,7 @@
       <!-- cabinet: side walls, partition, back wall, top plate (LED and bulb sit on it at z = 0.648) -->
       <geom name="cabinet_left" type="box" pos="-0.43 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
       <geom name="cabinet_right" type="box" pos="0.43 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
-      <geom name="cabinet_partition" type="box" pos="0.18 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
+      <geom name="cabinet_partition" type="box" pos="0.175 0.1075 0.534" size="0.008 0.0725 0.094" material="cabinet"/>
       <geom name="cabinet_back" type="box" pos="0 0.17 0.534" size="0.44 0.01 0.094" material="cabinet"/>
       <geom name="cabinet_top" type="box" pos="0 0.15 0.638" size="0.44 0.03 0.01" material="cabinet"/>
       <!-- button housing (front-left) and the slanted switch panel (right compartment) -->
@@ -99,7 +99,7 @@
 
       <!-- drawer: moves along world -y (toward the robot), 0 .. 0.22 m -->
       <body name="drawer_link" pos="0.18 0 0">
-        <joint name="base__drawer" type="slide" axis="0 -1 0" range="0 0.22" damping="8" frictionloss="2"/>
+        <joint name="base__drawer" type="slide" axis="0 -1 0" range="0 0.22" damping="8" frictionloss="4"/>
         <inertial pos="0 -0.06 0.34" mass="4.23" diaginertia="0.05 0.05 0.05"/>
         <geom name="drawer_bottom" type="box" pos="0 -0.06 0.3025" size="0.21 0.11 0.0075" material="dark_wood"/>
         <geom name="drawer_side_l" type="box" pos="-0.2025 -0.06 0.345" size="0.0075 0.11 0.035" material="dark_wood"/>
@@ -114,7 +114,7 @@
 
       <!-- sliding door in front of the shelf: q = 0 covers the right half, q = 0.28 the left -->
       <body name="slide_link" pos="-0.10 0.026 0.455">
-        <joint name="base__slide" type="slide" axis="-1 0 0" range="0 0.28" damping="8" frictionloss="2"/>
+        <joint name="base__slide" type="slide" axis="-1 0 0" range="0 0.28" damping="8" frictionloss="4"/>
         <inertial pos="0.14 0 0.086" mass="1.54" diaginertia="0.02 0.02 0.02"/>
         <geom name="slide_panel" type="box" pos="0.14 0 0.086" size="0.14 0.008 0.086" material="dark_wood"/>
         <geom name="slide_handle_bridge" type="box" pos="0.14 -0.026 0.07" size="0.008 0.018 0.008" material="metal"/>
@@ -122,14 +122,14 @@
       </body>
 
       <!-- button: pushed down 0 .. 0.02 m, spring return (about 4 N at full travel) -->
-      <body name="button_link" pos="-0.12 -0.12 0.455">
-        <joint name="base__button" type="slide" axis="0 0 -1" range="0 0.02" stiffness="200" damping="2"/>
+      <body name="button_link" pos="-0.12 -0.12 0.455" gravcomp="1">
+        <joint name="base__button" type="slide" axis="0 0 -1" range="0 0.02" stiffness="200" damping="2" solreflimit="0.004 1"/>
         <geom name="button" type="cylinder" pos="0 0 0.01" size="0.022 0.01" mass="0.154" material="metal"/>
       </body>
 
       <!-- switch: slides up along a 60 deg incline, 0 .. 0.088 m; "on" above 0.044 -->
-      <body name="switch_link" pos="0.30 0.061 0.495">
-        <joint name="base__switch" type="slide" axis="0 0.5 0.866025" range="0 0.088" damping="6" frictionloss="2"/>
+      <body name="switch_link" pos="0.30 0.061 0.495" gravcomp="1">
+        <joint name="base__switch" type="slide" axis="0 0.5 0.866025" range="0 0.088" damping="6" frictionloss="4"/>
         <geom name="switch" type="box" pos="0 -0.013 0.0075" size="0.03 0.012 0.012" euler="-0.5236 0 0" mass="0.239" material="metal"/>
       </body>
     </body>
@@ -171,7 +171,7 @@
                     <!-- panda_hand: 0.107 m past the flange, rotated -pi/4 about z -->
                     <body name="panda_hand" pos="0 0 0.107" quat="0.92387953 0 0 -0.38268343" gravcomp="1">
                       <inertial pos="0 0 0.03" mass="0.73" diaginertia="0.003 0.001 0.003"/>
-                      <geom name="hand" type="box" pos="0 0 0.03" size="0.025 0.095 0.03" rgba="0.85 0.85 0.87 1"/>
+                      <geom name="hand" type="box" pos="0 0 0.03" size="0.025 0.08 0.03" rgba="0.85 0.85 0.87 1"/>
                       <!-- TCP 0.14 m along the hand's z axis -->
                       <site name="tcp" pos="0 0 0.14" size="0.005" group="4"/>
                       <!-- gripper camera (CALVIN: xyz (-0.1,0,0), rpy (1.3,0,-1.57), looks along +y, up -z) -->
@@ -213,6 +213,17 @@
       <geom name="block_pink" class="block" size="0.04 0.02 0.02" rgba="1 0 1 1"/>
     </body>
   </worldbody>
+
+  <contact>
+    <!-- The table is welded to the world, so MuJoCo's parent filter does not apply to its moving
+         links: exclude their contacts with the table body explicitly. -->
+    <exclude body1="table" body2="drawer_link"/>
+    <exclude body1="table" body2="slide_link"/>
+    <exclude body1="table" body2="button_link"/>
+    <exclude body1="table" body2="switch_link"/>
+    <exclude body1="plank_link" body2="slide_link"/>
+    <exclude body1="plank_link" body2="drawer_link"/>
+  </contact>
 
   <equality>
     <!-- mirrored fingers -->

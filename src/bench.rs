@@ -33,7 +33,7 @@ pub fn wander_action(t: usize) -> [f64; 7] {
         0.3 * (0.7 * s).sin(),
         0.3 * (1.1 * s + 0.5).sin(),
         0.5 * (0.8 * s + 1.5).sin(),
-        if (t / 45) % 2 == 0 { 1.0 } else { -1.0 },
+        if (t / 45).is_multiple_of(2) { 1.0 } else { -1.0 },
     ]
 }
 
@@ -92,7 +92,10 @@ pub fn print_sim(config: &Config, b: &SimBench) {
     println!("|---|---|---|");
     println!("| physics steps (dt 1/240 s) | {:.0} | {:.3} |", b.physics_steps_per_s, 1e3 / b.physics_steps_per_s);
     println!("| control steps, no rendering | {:.0} | {:.3} |", b.control_steps_per_s, b.control_cpu_ms);
-    println!("| control steps + both cameras ({s}×{s} + {g}×{g}) | {:.0} | {:.3} |", b.render_steps_per_s, b.render_cpu_ms);
+    println!(
+        "| control steps + both cameras ({s}×{s} + {g}×{g}) | {:.0} | {:.3} |",
+        b.render_steps_per_s, b.render_cpu_ms
+    );
     println!();
     println!(
         "CALVIN's PyBullet env: ~124 CPU-ms per step with both cameras → ours is {:.0}× cheaper.",

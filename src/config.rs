@@ -119,7 +119,9 @@ impl Config {
                 );
             }
         }
-        for (key, v) in [("render.static_size", self.render.static_size), ("render.gripper_size", self.render.gripper_size)] {
+        for (key, v) in
+            [("render.static_size", self.render.static_size), ("render.gripper_size", self.render.gripper_size)]
+        {
             if !(16..=1024).contains(&v) {
                 return bad(key, v.to_string(), "must be in 16..=1024 pixels");
             }

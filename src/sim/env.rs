@@ -512,7 +512,9 @@ fn footprints_overlap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4], clearance: f64) -> b
             let len = (n[0] * n[0] + n[1] * n[1]).sqrt();
             let n = [n[0] / len, n[1] / len];
             let proj = |q: &[[f64; 2]; 4]| {
-                q.iter().map(|v| v[0] * n[0] + v[1] * n[1]).fold((f64::MAX, f64::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)))
+                q.iter()
+                    .map(|v| v[0] * n[0] + v[1] * n[1])
+                    .fold((f64::MAX, f64::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)))
             };
             let (alo, ahi) = proj(a);
             let (blo, bhi) = proj(b);

@@ -14,8 +14,13 @@ const OSMESA_RGBA: u32 = 0x1908; // GL_RGBA
 const GL_UNSIGNED_BYTE: u32 = 0x1401;
 
 unsafe extern "C" {
-    fn OSMesaCreateContextExt(format: u32, depth_bits: i32, stencil_bits: i32, accum_bits: i32, share: *mut c_void)
-    -> *mut c_void;
+    fn OSMesaCreateContextExt(
+        format: u32,
+        depth_bits: i32,
+        stencil_bits: i32,
+        accum_bits: i32,
+        share: *mut c_void,
+    ) -> *mut c_void;
     fn OSMesaMakeCurrent(ctx: *mut c_void, buffer: *mut c_void, kind: u32, width: i32, height: i32) -> u8;
     fn OSMesaDestroyContext(ctx: *mut c_void);
 }
