@@ -38,7 +38,8 @@
     </default>
     <default class="block">
       <!-- CALVIN blocks: lateral friction 0.7, spinning friction 0.001. -->
-      <geom type="box" friction="0.7 0.001 0.0001" condim="4" mass="0.2"/>
+      <!-- margin/gap: contacts within 2 mm are reported (for the task oracle) but exert no force. -->
+      <geom type="box" friction="0.7 0.001 0.0001" condim="4" mass="0.2" margin="0.002" gap="0.002"/>
     </default>
   </default>
 

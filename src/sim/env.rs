@@ -13,7 +13,8 @@
 use super::math::{self, Vec3};
 use super::render::{Camera, Lamps, RenderError, Renderer};
 use super::robot::{IkParams, Kinematics};
-use super::scene::{Block, FINGER_OPEN, HOME_JOINTS, Scene};
+use super::scene::{Block, FINGER_OPEN, HOME_JOINTS, Part, Scene};
+use super::tasks::{BlockInfo, CONTACT_TOLERANCE, PartSet, SceneInfo};
 use super::state::{Logic, SimState, StateError};
 use crate::config::{Config, SimConfig};
 use mujoco_rs::mujoco_c::mjtState;
@@ -417,6 +418,52 @@ impl Env {
             o[base + 3..base + 6].copy_from_slice(&math::quat_to_euler(self.data.xquat()[b.body]));
         }
         o
+    }
+
+    /// CALVIN's info dict for the oracle: block poses, velocities and contact sets, what the
+    /// robot touches, door joints and lights.
+    pub fn info(&self) -> SceneInfo {
+        let ids = &self.scene.ids;
+        let geom_body = self.scene.model.geom_bodyid();
+        let mut block_contacts = [PartSet::EMPTY; 3];
+        let mut robot_contacts = PartSet::EMPTY;
+        for c in self.data.contact() {
+            if c.dist >= CONTACT_TOLERANCE {
+                continue;
+            }
+            let p1 = ids.body_part[geom_body[c.geom[0] as usize] as usize];
+            let p2 = ids.body_part[geom_body[c.geom[1] as usize] as usize];
+            if p1 == p2 {
+                continue;
+            }
+            for (a, b) in [(p1, p2), (p2, p1)] {
+                match a {
+                    Part::Block(k) => block_contacts[k.index()].insert(b),
+                    Part::Robot => robot_contacts.insert(b),
+                    _ => {}
+                }
+            }
+        }
+        let qvel = self.data.qvel();
+        let qpos = self.data.qpos();
+        let blocks = std::array::from_fn(|k| {
+            let b = &ids.blocks[k];
+            BlockInfo {
+                pos: self.data.xpos()[b.body],
+                rot: math::mat_from_slice(&self.data.xmat()[b.body]),
+                lin_vel: [qvel[b.dof_adr], qvel[b.dof_adr + 1], qvel[b.dof_adr + 2]],
+                ang_vel: [qvel[b.dof_adr + 3], qvel[b.dof_adr + 4], qvel[b.dof_adr + 5]],
+                contacts: block_contacts[k],
+            }
+        });
+        SceneInfo {
+            blocks,
+            robot_contacts,
+            slide: qpos[ids.slide_qpos],
+            drawer: qpos[ids.drawer_qpos],
+            led: self.logic.led,
+            bulb: self.logic.bulb,
+        }
     }
 
     /// Position of a block's centre.

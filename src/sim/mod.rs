@@ -6,6 +6,7 @@ pub mod render;
 pub mod robot;
 pub mod scene;
 pub mod state;
+pub mod tasks;
 
 pub use env::{Env, Images, SimError};
 pub use render::Camera;
