@@ -38,8 +38,7 @@
     </default>
     <default class="block">
       <!-- CALVIN blocks: lateral friction 0.7, spinning friction 0.001. -->
-      <!-- margin/gap: contacts within 2 mm are reported (for the task oracle) but exert no force. -->
-      <geom type="box" friction="0.7 0.001 0.0001" condim="4" mass="0.2" margin="0.002" gap="0.002"/>
+      <geom type="box" friction="0.7 0.001 0.0001" condim="4" mass="0.2"/>
     </default>
   </default>
 
@@ -74,15 +73,16 @@
       <geom name="table_back_right" type="box" pos="0.30 0.10 0.42" size="0.14 0.08 0.02" material="wood"/>
       <geom name="table_back_strip" type="box" pos="-0.10 0.17 0.42" size="0.26 0.01 0.02" material="wood"/>
       <geom name="table_under_plank" type="box" pos="-0.10 0.09 0.405" size="0.26 0.07 0.005" material="wood"/>
-      <!-- cabinet: side walls, partition, back wall, top plate (LED and bulb sit on it at z = 0.648) -->
-      <geom name="cabinet_left" type="box" pos="-0.43 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
-      <geom name="cabinet_right" type="box" pos="0.43 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
-      <geom name="cabinet_partition" type="box" pos="0.175 0.1075 0.534" size="0.008 0.0725 0.094" material="cabinet"/>
-      <geom name="cabinet_back" type="box" pos="0 0.17 0.534" size="0.44 0.01 0.094" material="cabinet"/>
-      <geom name="cabinet_top" type="box" pos="0 0.15 0.638" size="0.44 0.03 0.01" material="cabinet"/>
+      <!-- cabinet: side walls, partition, back wall, and a narrow top plate at the back, 0.66 - 0.68 m high
+           (CALVIN: 0.648; raised so that our top-down wrist fits over the shelf). LED and bulb sit on it. -->
+      <geom name="cabinet_left" type="box" pos="-0.43 0.1075 0.55" size="0.01 0.0725 0.11" material="cabinet"/>
+      <geom name="cabinet_right" type="box" pos="0.43 0.1075 0.55" size="0.01 0.0725 0.11" material="cabinet"/>
+      <geom name="cabinet_partition" type="box" pos="0.175 0.1075 0.55" size="0.008 0.0725 0.11" material="cabinet"/>
+      <geom name="cabinet_back" type="box" pos="0 0.17 0.55" size="0.44 0.01 0.11" material="cabinet"/>
+      <geom name="cabinet_top" type="box" pos="0 0.165 0.67" size="0.44 0.015 0.01" material="cabinet"/>
       <!-- button housing (front-left) and the slanted switch panel (right compartment) -->
       <geom name="button_housing" type="cylinder" pos="-0.12 -0.12 0.4475" size="0.034 0.0075" material="metal"/>
-      <geom name="switch_panel" type="box" pos="0.30 0.0887 0.5325" size="0.05 0.005 0.075" euler="-0.5236 0 0" material="cabinet"/>
+      <geom name="switch_panel" type="box" pos="0.27 0.0887 0.5325" size="0.05 0.005 0.075" euler="-0.5236 0 0" material="cabinet"/>
 
       <!-- shelf inside the sliding cabinet; its top is at z = 0.44 -->
       <body name="plank_link" pos="-0.10 0.09 0.43">
@@ -90,10 +90,10 @@
       </body>
 
       <!-- LED (toggled by the button) and light bulb (driven by the switch) -->
-      <body name="led_link" pos="-0.12 0.15 0.648">
+      <body name="led_link" pos="-0.12 0.165 0.68">
         <geom name="led" type="cylinder" pos="0 0 0.006" size="0.022 0.006" material="lamp_off"/>
       </body>
-      <body name="light_link" pos="0.30 0.15 0.648">
+      <body name="light_link" pos="0.30 0.165 0.68">
         <geom name="bulb_socket" type="cylinder" pos="0 0 0.008" size="0.014 0.008" material="metal"/>
         <geom name="bulb" type="sphere" pos="0 0 0.04" size="0.024" material="lamp_off"/>
       </body>
@@ -128,8 +128,9 @@
         <geom name="button" type="cylinder" pos="0 0 0.01" size="0.022 0.01" mass="0.154" material="metal"/>
       </body>
 
-      <!-- switch: slides up along a 60 deg incline, 0 .. 0.088 m; "on" above 0.044 -->
-      <body name="switch_link" pos="0.30 0.061 0.495" gravcomp="1">
+      <!-- switch: slides up along a 60 deg incline, 0 .. 0.088 m; "on" above 0.044. At x = 0.27 (CALVIN: 0.30):
+           at 0.30 the top of its travel is out of our arm's reach. -->
+      <body name="switch_link" pos="0.27 0.061 0.495" gravcomp="1">
         <joint name="base__switch" type="slide" axis="0 0.5 0.866025" range="0 0.088" damping="6" frictionloss="4"/>
         <geom name="switch" type="box" pos="0 -0.013 0.0075" size="0.03 0.012 0.012" euler="-0.5236 0 0" mass="0.239" material="metal"/>
       </body>

@@ -59,17 +59,27 @@ pub struct Surface {
     pub max: [f64; 2],
 }
 
-/// CALVIN scene D sampling surfaces (world, z = 0.46 for a block centre).
+/// CALVIN scene D sampling surfaces (world, z = 0.46 for a block centre). The shelf boxes end at
+/// y = 0.10 instead of CALVIN's 0.12: deeper in, our arm's wrist meets the cabinet top plate.
 pub const SURFACES: [Surface; 3] = [
     Surface { name: "table", min: [0.00, -0.15], max: [0.35, -0.03] },
-    Surface { name: "slider_left", min: [-0.32, 0.05], max: [-0.16, 0.12] },
-    Surface { name: "slider_right", min: [-0.05, 0.05], max: [0.13, 0.12] },
+    Surface { name: "slider_left", min: [-0.32, 0.05], max: [-0.16, 0.10] },
+    Surface { name: "slider_right", min: [-0.05, 0.05], max: [0.13, 0.10] },
 ];
 /// Centre height of a block resting on the table or the shelf.
 pub const BLOCK_REST_Z: f64 = 0.46;
 /// Block footprints on the shelf must stay behind the sliding door and inside the compartment.
 const SHELF_FOOTPRINT_MIN: [f64; 2] = [-0.40, 0.040];
 const SHELF_FOOTPRINT_MAX: [f64; 2] = [0.165, 0.155];
+
+/// Articulation and light settings for `Env::reset_with`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Articulation {
+    pub slide: f64,
+    pub drawer: f64,
+    pub led: bool,
+    pub bulb: bool,
+}
 
 /// A block pose: centre position and yaw (roll = pitch = 0).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -185,6 +195,14 @@ impl Env {
 
     /// Resets to the home posture and puts the blocks at the given poses.
     pub fn reset_with_blocks(&mut self, poses: &[BlockPose; 3]) {
+        self.reset_with(poses, &Articulation::default());
+    }
+
+    /// Resets to the home posture, puts the blocks at the given poses (world frame; a block may be
+    /// placed inside the open drawer or on another block) and sets the articulations and lights —
+    /// CALVIN's reset from a symbolic state: a lit bulb puts the switch up, the button is released.
+    /// Then `settle_steps` physics steps let everything come to rest.
+    pub fn reset_with(&mut self, poses: &[BlockPose; 3], art: &Articulation) {
         self.data.reset();
         let ids = self.scene.ids.clone();
         {
@@ -194,6 +212,9 @@ impl Env {
             }
             qpos[ids.finger_qpos[0]] = FINGER_OPEN;
             qpos[ids.finger_qpos[1]] = FINGER_OPEN;
+            qpos[ids.slide_qpos] = art.slide;
+            qpos[ids.drawer_qpos] = art.drawer;
+            qpos[ids.switch_qpos] = if art.bulb { 0.088 } else { 0.0 };
             for (b, pose) in ids.blocks.iter().zip(poses) {
                 let q = math::euler_to_quat([0.0, 0.0, pose.yaw]);
                 qpos[b.qpos_adr..b.qpos_adr + 3].copy_from_slice(&pose.pos);
@@ -213,11 +234,16 @@ impl Env {
         // SAFETY: writing the simulation clock is a plain field store.
         unsafe { self.data.ffi_mut().time = 0.0 };
         self.data.step1();
-        self.logic = Logic::default();
+        self.logic = Logic { led: art.led, bulb: art.bulb, button_pressed: false, switch_on: art.bulb };
         let (pos, rot) = self.tcp_pose_rot();
         self.target_pos = pos;
         self.target_euler = math::mat_to_euler(&rot);
         self.gripper_action = 1.0;
+    }
+
+    /// World position of a geom's centre.
+    pub fn geom_pos(&self, geom: usize) -> Vec3 {
+        self.data.geom_xpos()[geom]
     }
 
     /// Restores a snapshot exactly (physics, controller target, lights).

@@ -157,6 +157,17 @@ impl Kinematics {
     }
 }
 
+impl Kinematics {
+    /// Whether the TCP pose is reachable within the joint limits: IK from the home posture with
+    /// many iterations ends within 5 mm and 0.05 rad.
+    pub fn reachable(&self, pos: Vec3, rot: &Mat3) -> bool {
+        let p = IkParams { iterations: 60, damping: 0.02, null_gain: 0.05 };
+        let q = self.solve(&HOME_JOINTS, pos, rot, &p);
+        let fk = self.fk(&q);
+        math::norm(math::sub(fk.tcp_pos, pos)) < 0.005 && math::norm(math::rotation_error(rot, &fk.tcp_rot)) < 0.05
+    }
+}
+
 /// Solves a symmetric positive-definite 6×6 system by Gaussian elimination with partial pivoting.
 fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> [f64; 6] {
     for col in 0..6 {

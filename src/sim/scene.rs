@@ -100,6 +100,11 @@ pub struct SceneIds {
     pub blocks: [BlockIds; 3],
     pub led_geom: usize,
     pub bulb_geom: usize,
+    /// Handles the scripted teleoperator aims at.
+    pub drawer_handle_geom: usize,
+    pub slide_handle_geom: usize,
+    pub switch_geom: usize,
+    pub button_geom: usize,
     pub static_cam: usize,
     pub gripper_cam: usize,
     /// `Part` of every body, indexed by body id.
@@ -237,6 +242,10 @@ impl SceneIds {
             blocks,
             led_geom: geom("led")?,
             bulb_geom: geom("bulb")?,
+            drawer_handle_geom: geom("drawer_handle")?,
+            slide_handle_geom: geom("slide_handle")?,
+            switch_geom: geom("switch")?,
+            button_geom: geom("button")?,
             static_cam: cam("static")?,
             gripper_cam: cam("gripper")?,
             body_part,

@@ -4,15 +4,17 @@
 //!
 //! Contacts are grouped the way CALVIN's PyBullet code sees them, by (body, table link): a block's
 //! contact set holds `Part`s (plane, robot, a table link, another block). MuJoCo forced one choice
-//! here: PyBullet reports the last step's contact manifold, MuJoCo reports penetrating contacts only.
-//! Block geoms therefore carry `margin = gap = 2 mm` — contacts within 2 mm are *reported* but exert
-//! no force — and the oracle counts every reported contact with `dist < CONTACT_TOLERANCE`.
+//! here: PyBullet reports the last step's contact manifold, MuJoCo reports the contacts its collision
+//! detection found for the current state, which with zero geom margin are the penetrating ones
+//! (resting contacts penetrate by ~3·10⁻⁵ m). A geom margin would make MuJoCo report near-contacts,
+//! but in MuJoCo 3.17 it also moves the resting distance out to the margin (`gap` does not prevent
+//! that), so the scene uses no margin and the oracle counts contacts with `dist < CONTACT_TOLERANCE`.
 
 use super::math::{self, Mat3, Vec3};
 use super::scene::{Block, Part, TableLink};
 
 /// Contacts closer than this (m) count as touching.
-pub const CONTACT_TOLERANCE: f64 = 0.002;
+pub const CONTACT_TOLERANCE: f64 = 0.001;
 
 /// A set of `Part`s as a bit mask.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]

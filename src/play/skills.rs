@@ -1,0 +1,712 @@
+//! Scripted skills: one per CALVIN task (plus "put down"), planned from the symbolic state and
+//! executed only through `Env::step` with CALVIN relative actions — the same 7-d actions a learner
+//! outputs. `plan` decides whether a skill is feasible now and fixes its parameters; `execute` runs
+//! it with play-like variation (speeds, pauses, smooth noise on free-space motions).
+
+use super::symbolic::{DRAWER_OPEN_Q, HOME_YAW, Loc, Symbolic, block_yaw, footprint_half, grasp_yaw, hand_half};
+use crate::sim::env::Env;
+use crate::sim::math::{self, Vec3};
+use crate::sim::tasks::{Door, Light, Predicate, SceneInfo, TASKS};
+use crate::sim::{Block, SimError, TableLink};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// Height for free-space transit between skills (TCP, m).
+pub const Z_SAFE: f64 = 0.58;
+/// TCP y in front of the cabinet opening, where shelf approaches start.
+const Y_FRONT: f64 = -0.02;
+/// Deepest TCP y on the shelf (the wrist meets the cabinet top plate beyond).
+const Y_SHELF_MAX: f64 = 0.095;
+/// Forward tilt of the gripper when it works the switch (extends the reach toward the cabinet).
+const SWITCH_TILT: f64 = 0.4;
+/// Front face of the cabinet's back wall.
+const SHELF_BACK: f64 = 0.16;
+/// Inner faces of the shelf compartment (left wall, partition).
+const SHELF_X: [f64; 2] = [-0.415, 0.163];
+/// Door panel half width and its x span at q = 0.
+const DOOR_SPAN_AT_0: [f64; 2] = [-0.10, 0.18];
+/// Table region where blocks are put down and pushed (front working surface, clear of the button).
+const TABLE_X: [f64; 2] = [-0.02, 0.38];
+const TABLE_Y: [f64; 2] = [-0.15, -0.035];
+
+/// Something that executes relative actions on an environment (directly, or while recording).
+pub trait Actuator {
+    fn env(&self) -> &Env;
+    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError>;
+}
+
+/// Steps the environment directly.
+pub struct Direct<'a>(pub &'a mut Env);
+
+impl Actuator for Direct<'_> {
+    fn env(&self) -> &Env {
+        self.0
+    }
+    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError> {
+        self.0.step(action)
+    }
+}
+
+/// How a skill is performed this time: the "play" variation.
+#[derive(Debug, Clone, Copy)]
+pub struct Style {
+    /// Fraction of the maximal speed in free space.
+    pub speed: f64,
+    /// Standard deviation of the Ornstein–Uhlenbeck noise on free-space position actions.
+    pub noise: f64,
+    /// Probability of a short pause between phases, and its maximal length (steps).
+    pub pause_prob: f64,
+    pub pause_max: usize,
+}
+
+impl Style {
+    /// No variation at all (for tests and measurements of the bare skills).
+    pub const EXACT: Style = Style { speed: 1.0, noise: 0.0, pause_prob: 0.0, pause_max: 0 };
+
+    pub fn sample(rng: &mut ChaCha8Rng) -> Style {
+        Style {
+            speed: rng.random_range(0.55..1.0),
+            noise: rng.random_range(0.05..0.25),
+            pause_prob: rng.random_range(0.0..0.4),
+            pause_max: rng.random_range(2..12),
+        }
+    }
+}
+
+/// Executes motions with a style.
+pub struct Teleop<'r, A: Actuator> {
+    pub act: A,
+    pub rng: &'r mut ChaCha8Rng,
+    pub style: Style,
+    scale: (f64, f64),
+    ou: [f64; 3],
+    psi: f64,
+    /// Forward tilt of the gripper about world x (rad): the fingers point toward +y.
+    tilt: f64,
+    grip: f64,
+    /// Control steps taken so far.
+    pub steps: usize,
+    /// Why the last motion did not arrive (target, where the TCP got stuck).
+    pub last_failure: Option<String>,
+}
+
+/// A planned skill with its parameters fixed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Plan {
+    OpenDrawer { handle: Vec3, dx: f64 },
+    CloseDrawer { handle: Vec3, q: f64 },
+    Slide { handle: Vec3, dx: f64 },
+    Button { cap: Vec3 },
+    Switch { knob: Vec3, up: bool },
+    Lift { block: Block, pos: Vec3, psi: f64, from: Loc },
+    PlaceShelf { spot: [f64; 2], psi: f64 },
+    PlaceDrawer { spot: [f64; 2], psi: f64 },
+    Stack { onto: Block, pos: Vec3, psi: f64 },
+    PutDown { spot: [f64; 2], psi: f64 },
+    Unstack { block: Block, pos: Vec3, psi: f64, spot: [f64; 2] },
+    Push { block: Block, pos: Vec3, dir: f64, reach: f64 },
+    Rotate { block: Block, pos: Vec3, psi0: f64, psi1: f64 },
+    PushIntoDrawer { block: Block, pos: Vec3, back: f64, end_y: f64 },
+}
+
+/// What the planner looks at: the oracle's info, the symbolic state and the environment geometry.
+pub struct Ctx<'a> {
+    pub env: &'a Env,
+    pub info: SceneInfo,
+    pub sym: Symbolic,
+}
+
+impl<'a> Ctx<'a> {
+    pub fn new(env: &'a Env) -> Ctx<'a> {
+        let info = env.info();
+        Ctx { env, sym: Symbolic::from_info(&info), info }
+    }
+
+    fn half(&self, b: Block) -> [f64; 3] {
+        self.env.scene().ids.blocks[b.index()].half_size
+    }
+
+    fn is_cube(&self, b: Block) -> bool {
+        let h = self.half(b);
+        (h[0] - h[1]).abs() < 1e-6
+    }
+
+    fn pos(&self, b: Block) -> Vec3 {
+        self.info.block(b).pos
+    }
+
+    fn footprint(&self, b: Block) -> [f64; 2] {
+        footprint_half(self.half(b), block_yaw(&self.info, b))
+    }
+
+    /// Current x span of the sliding door panel.
+    fn door_span(&self) -> [f64; 2] {
+        [DOOR_SPAN_AT_0[0] - self.info.slide, DOOR_SPAN_AT_0[1] - self.info.slide]
+    }
+
+    /// Whether a hand at gripper yaw ψ can reach TCP (x, y) on the shelf: past the door, inside the
+    /// compartment walls, in front of the back wall.
+    fn shelf_access(&self, x: f64, y: f64, psi: f64) -> bool {
+        let h = hand_half(psi);
+        let hx = h[0] + 0.01;
+        let d = self.door_span();
+        x - hx > SHELF_X[0]
+            && x + hx < SHELF_X[1]
+            && (x + hx < d[0] || x - hx > d[1])
+            && y + h[1] < SHELF_BACK - 0.005
+            && y <= Y_SHELF_MAX
+    }
+
+    /// Whether the axis-aligned box `c ± h` (xy) is clear of every block other than `except`.
+    fn clear_of_blocks(&self, c: [f64; 2], h: [f64; 2], except: &[Block]) -> bool {
+        Block::ALL.iter().filter(|b| !except.contains(b)).all(|&o| {
+            let p = self.pos(o);
+            let f = self.footprint(o);
+            (p[0] - c[0]).abs() > f[0] + h[0] || (p[1] - c[1]).abs() > f[1] + h[1]
+        })
+    }
+
+    /// Whether a hand of half extents `h` at TCP `pos` on the table stays clear of the cabinet
+    /// front, the door handle and the button.
+    fn clear_of_cabinet(&self, pos: Vec3, h: [f64; 2]) -> bool {
+        let handle = self.env.geom_pos(self.env.scene().ids.slide_handle_geom);
+        let front = if (pos[0] - handle[0]).abs() < h[0] + 0.02 { handle[1] - 0.012 } else { 0.012 };
+        let button = self.env.geom_pos(self.env.scene().ids.button_geom);
+        let near_button = (pos[0] - button[0]).abs() < h[0] + 0.04 && (pos[1] - button[1]).abs() < h[1] + 0.04;
+        pos[1] + h[1] < front && !near_button
+    }
+
+    /// Blocks standing on the table and free to be handled (nothing on top).
+    fn table_blocks(&self) -> Vec<Block> {
+        Block::ALL.into_iter().filter(|&b| self.sym.loc(b) == Loc::Table && !self.sym.covered(b)).collect()
+    }
+}
+
+/// Plans the skill for `task` (a CALVIN task id) if it is feasible in this state.
+pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
+    let sym = &ctx.sym;
+    let ids = &ctx.env.scene().ids;
+    let held = sym.held();
+    // Only placements are possible while a block is held.
+    let placement = matches!(TASKS[task].predicate, Predicate::Place(_) | Predicate::Stack);
+    if held.is_some() != placement {
+        return None;
+    }
+    match TASKS[task].predicate {
+        Predicate::MoveDoor(Door::Drawer, th) => {
+            let handle = ctx.env.geom_pos(ids.drawer_handle_geom);
+            if th > 0.0 && sym.drawer_closed {
+                Some(Plan::OpenDrawer { handle, dx: rng.random_range(-0.03..0.03) })
+            } else if th < 0.0 && ctx.info.drawer > 0.17 && drawer_clear_to_close(ctx) {
+                Some(Plan::CloseDrawer { handle, q: ctx.info.drawer })
+            } else {
+                None
+            }
+        }
+        Predicate::MoveDoor(Door::Slide, th) => {
+            let handle = ctx.env.geom_pos(ids.slide_handle_geom);
+            let ok = if th > 0.0 { sym.slider_right } else { sym.slider_left };
+            ok.then(|| Plan::Slide { handle, dx: if th > 0.0 { -0.205 } else { 0.205 } })
+        }
+        Predicate::Toggle(Light::Led, from, _) => {
+            (sym.led == from).then(|| Plan::Button { cap: ctx.env.geom_pos(ids.button_geom) })
+        }
+        Predicate::Toggle(Light::Bulb, from, _) => {
+            let q = ctx.env.scene_obs()[3];
+            let at_end = if from { q > 0.08 } else { q < 0.008 };
+            (sym.bulb == from && at_end).then(|| Plan::Switch { knob: ctx.env.geom_pos(ids.switch_geom), up: !from })
+        }
+        Predicate::Lift(b, _, link) => plan_lift(ctx, b, link),
+        Predicate::Place(TableLink::Plank) => {
+            let b = held?;
+            let psi = ctx.env.target_pose().1[2];
+            let f = footprint_half(ctx.half(b), block_yaw(&ctx.info, b));
+            (0..30).find_map(|_| {
+                let x = rng.random_range(SHELF_X[0]..SHELF_X[1]);
+                let y = rng.random_range(0.06..0.085f64);
+                (ctx.shelf_access(x, y, psi) && ctx.clear_of_blocks([x, y], [f[0] + 0.015, f[1] + 0.015], &[b]))
+                    .then_some(Plan::PlaceShelf { spot: [x, y], psi })
+            })
+        }
+        Predicate::Place(TableLink::Drawer) => {
+            let b = held?;
+            if ctx.info.drawer < DRAWER_OPEN_Q {
+                return None;
+            }
+            let psi = ctx.env.target_pose().1[2];
+            let f = footprint_half(ctx.half(b), block_yaw(&ctx.info, b));
+            let q = ctx.info.drawer;
+            let hy = hand_half(psi)[1];
+            let y_hi = (-0.19 - hy - 0.01).min(0.035 - q - f[1] - 0.015);
+            let y_lo = -0.17 - q + f[1] + 0.015;
+            (y_lo < y_hi).then(|| {
+                let x = rng.random_range(0.0 + f[0] + 0.02..0.36 - f[0] - 0.02);
+                Plan::PlaceDrawer { spot: [x, rng.random_range(y_lo..y_hi)], psi }
+            })
+        }
+        Predicate::Place(_) => None,
+        Predicate::Stack => {
+            let b = held?;
+            let targets: Vec<Block> = ctx.table_blocks().into_iter().filter(|&o| o != b).collect();
+            let onto = *targets.get(rng.random_range(0..targets.len().max(1)))?;
+            let psi_now = ctx.env.target_pose().1[2];
+            let d = math::wrap_to_pi(2.0 * (block_yaw(&ctx.info, onto) - block_yaw(&ctx.info, b))) / 2.0;
+            Some(Plan::Stack { onto, pos: ctx.pos(onto), psi: psi_now + d })
+        }
+        Predicate::Unstack => {
+            let b = Block::ALL.into_iter().find(|&b| matches!(sym.loc(b), Loc::OnBlock(_)) && !sym.covered(b))?;
+            let psi = grasp_yaw(block_yaw(&ctx.info, b), ctx.is_cube(b), HOME_YAW);
+            let spot = free_table_spot(ctx, b, rng)?;
+            Some(Plan::Unstack { block: b, pos: ctx.pos(b), psi, spot })
+        }
+        Predicate::Push(b, dx) => plan_push(ctx, b, dx.signum()),
+        Predicate::Rotate(b, deg) => {
+            if sym.loc(b) != Loc::Table || sym.covered(b) {
+                return None;
+            }
+            let yaw = block_yaw(&ctx.info, b);
+            let step = if ctx.is_cube(b) { FRAC_PI_2 } else { PI };
+            let turn = deg.signum() * FRAC_PI_2;
+            // Among the symmetric grasps, keep both ends of the turn closest to the home yaw.
+            let psi0 = (-4..=4)
+                .map(|k| yaw + k as f64 * step)
+                .min_by(|a, b| {
+                    let cost = |p: f64| (p - HOME_YAW).abs().max((p + turn - HOME_YAW).abs());
+                    cost(*a).total_cmp(&cost(*b))
+                })
+                .unwrap_or(yaw);
+            let pos = ctx.pos(b);
+            let h = hand_half(psi0);
+            ctx.clear_of_blocks([pos[0], pos[1]], [h[0].max(h[1]) * 0.6, h[0].max(h[1]) * 0.6], &[b])
+                .then_some(Plan::Rotate { block: b, pos, psi0, psi1: psi0 + turn })
+        }
+        Predicate::PushIntoDrawer => {
+            if ctx.info.drawer < DRAWER_OPEN_Q {
+                return None;
+            }
+            let cands: Vec<Block> = ctx
+                .table_blocks()
+                .into_iter()
+                .filter(|&b| {
+                    let p = ctx.pos(b);
+                    let f = ctx.footprint(b);
+                    let c = ctx.info.block(b).contacts;
+                    c == crate::sim::tasks::PartSet::of(&[crate::sim::Part::Table(TableLink::Base)])
+                        && p[0] - f[0] > 0.02
+                        && p[0] + f[0] < 0.34
+                        && ctx.clear_of_blocks([p[0], (p[1] - 0.18) / 2.0], [f[0] + 0.03, (p[1] + 0.18) / 2.0 + 0.05], &[b])
+                })
+                .collect();
+            let b = *cands.get(rng.random_range(0..cands.len().max(1)))?;
+            let f = ctx.footprint(b);
+            Some(Plan::PushIntoDrawer { block: b, pos: ctx.pos(b), back: f[1] + 0.022, end_y: -0.18 - f[1] - 0.035 })
+        }
+    }
+}
+
+/// Plans putting a held block back on the table (not a CALVIN task, but part of play).
+pub fn plan_put_down(ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
+    let b = ctx.sym.held()?;
+    let spot = free_table_spot(ctx, b, rng)?;
+    Some(Plan::PutDown { spot, psi: ctx.env.target_pose().1[2] })
+}
+
+fn drawer_clear_to_close(ctx: &Ctx) -> bool {
+    // A block sticking out of the drawer front half would be crushed against the table.
+    Block::ALL.iter().all(|&b| ctx.sym.loc(b) != Loc::Drawer || ctx.pos(b)[1] > -0.17 - ctx.info.drawer + 0.0)
+}
+
+fn free_table_spot(ctx: &Ctx, b: Block, rng: &mut ChaCha8Rng) -> Option<[f64; 2]> {
+    let f = footprint_half(ctx.half(b), block_yaw(&ctx.info, b));
+    let r = f[0].max(f[1]);
+    (0..40).find_map(|_| {
+        let x = rng.random_range(TABLE_X[0] + r..TABLE_X[1] - r);
+        let y = rng.random_range(TABLE_Y[0] + 0.01..TABLE_Y[1]);
+        ctx.clear_of_blocks([x, y], [r + 0.06, r + 0.06], &[b]).then_some([x, y])
+    })
+}
+
+fn plan_lift(ctx: &Ctx, b: Block, link: TableLink) -> Option<Plan> {
+    let loc = ctx.sym.loc(b);
+    let want = match link {
+        TableLink::Base => Loc::Table,
+        TableLink::Plank => Loc::Shelf,
+        TableLink::Drawer => Loc::Drawer,
+        _ => return None,
+    };
+    if loc != want || ctx.sym.covered(b) {
+        return None;
+    }
+    let pos = ctx.pos(b);
+    let psi = grasp_yaw(block_yaw(&ctx.info, b), ctx.is_cube(b), HOME_YAW);
+    let h = hand_half(psi);
+    let ok = match loc {
+        Loc::Table => {
+            ctx.clear_of_blocks([pos[0], pos[1]], [h[0] * 0.7, h[1] + 0.005], &[b]) && ctx.clear_of_cabinet(pos, h)
+        }
+        Loc::Shelf => {
+            ctx.shelf_access(pos[0], pos[1], psi)
+                && ctx.clear_of_blocks([pos[0], (pos[1] + Y_FRONT) / 2.0], [h[0], (pos[1] - Y_FRONT) / 2.0], &[b])
+        }
+        Loc::Drawer => ctx.info.drawer > DRAWER_OPEN_Q && pos[1] + h[1] < -0.19,
+        _ => false,
+    };
+    ok.then_some(Plan::Lift { block: b, pos, psi, from: loc })
+}
+
+fn plan_push(ctx: &Ctx, b: Block, dir: f64) -> Option<Plan> {
+    if ctx.sym.loc(b) != Loc::Table || ctx.sym.covered(b) {
+        return None;
+    }
+    let p = ctx.pos(b);
+    let f = ctx.footprint(b);
+    let travel = 0.135;
+    let end_x = p[0] + dir * travel;
+    if end_x - f[0] < -0.07 || end_x + f[0] > 0.41 {
+        return None;
+    }
+    let reach = f[0] + 0.016 + 0.014;
+    // The fingers' start and the block's sweep must be clear of the other blocks.
+    let lo = (p[0] - dir * reach).min(end_x);
+    let hi = (p[0] - dir * reach).max(end_x);
+    let sweep_ok = ctx.clear_of_blocks([(lo + hi) / 2.0, p[1]], [(hi - lo) / 2.0 + f[0] + 0.01, f[1] + 0.01], &[b]);
+    sweep_ok.then_some(Plan::Push { block: b, pos: p, dir, reach })
+}
+
+impl<'r, A: Actuator> Teleop<'r, A> {
+    pub fn new(act: A, rng: &'r mut ChaCha8Rng, style: Style, scale: (f64, f64)) -> Teleop<'r, A> {
+        let (_, e) = act.env().target_pose();
+        let grip = act.env().robot_obs()[14];
+        Teleop { act, rng, style, scale, ou: [0.0; 3], psi: e[2], tilt: 0.0, grip, steps: 0, last_failure: None }
+    }
+
+    pub fn env(&self) -> &Env {
+        self.act.env()
+    }
+
+    fn step(&mut self, a: &[f64; 7]) -> Result<(), SimError> {
+        self.steps += 1;
+        self.act.act(a)
+    }
+
+    /// Moves the TCP to `pos` (gripper down, yaw ψ). `precise` motions get no noise and a fixed
+    /// speed; free-space motions use the style's speed and smooth noise. Returns false when the arm
+    /// did not arrive in time (something is in the way).
+    fn go(&mut self, pos: Vec3, precise: bool, speed: f64) -> Result<bool, SimError> {
+        let euler = gripper_euler(self.psi, self.tilt);
+        let speed = if precise { speed } else { speed * self.style.speed };
+        let dist = math::norm(math::sub(pos, self.env().target_pose().0));
+        let te0 = self.env().target_pose().1;
+        let turn = (0..3).map(|k| math::wrap_to_pi(euler[k] - te0[k]).abs()).fold(0.0, f64::max);
+        let budget = 40 + (2.0 * dist / (self.scale.0 * speed)) as usize + (2.0 * turn / (self.scale.1 * speed)) as usize;
+        let tol = if precise { 0.008 } else { 0.02 };
+        for _ in 0..budget {
+            let (tp, te) = self.env().target_pose();
+            let mut a = [0.0; 7];
+            let mut remaining = 0.0f64;
+            for k in 0..3 {
+                a[k] = ((pos[k] - tp[k]) / self.scale.0).clamp(-speed, speed);
+                remaining = remaining.max((pos[k] - tp[k]).abs());
+                let de = math::wrap_to_pi(euler[k] - te[k]);
+                a[k + 3] = (de / self.scale.1).clamp(-speed, speed);
+                remaining = remaining.max(de.abs() * 0.1);
+            }
+            if !precise && self.style.noise > 0.0 && remaining > 0.03 {
+                for k in 0..3 {
+                    let n: f64 = self.rng.random_range(-1.0..1.0);
+                    self.ou[k] = 0.85 * self.ou[k] + 0.5 * self.style.noise * n;
+                    a[k] = (a[k] + self.ou[k]).clamp(-1.0, 1.0);
+                }
+            }
+            a[6] = self.grip;
+            let (tcp, _) = self.env().tcp_pose_rot();
+            if remaining < 1e-6 && math::norm(math::sub(tcp, pos)) < tol {
+                return Ok(true);
+            }
+            self.step(&a)?;
+        }
+        let (tcp, _) = self.env().tcp_pose_rot();
+        self.last_failure = Some(format!("go {pos:.3?} stuck at {tcp:.3?}"));
+        Ok(false)
+    }
+
+    /// Sets the gripper and waits until it has moved.
+    fn grip(&mut self, g: f64) -> Result<(), SimError> {
+        self.grip = g;
+        let n = if g < 0.0 { 9 } else { 7 };
+        for _ in 0..n {
+            self.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g])?;
+        }
+        Ok(())
+    }
+
+    /// A short pause, sometimes.
+    fn pause(&mut self) -> Result<(), SimError> {
+        if self.style.pause_max > 0 && self.rng.random_bool(self.style.pause_prob) {
+            let n = self.rng.random_range(1..=self.style.pause_max);
+            for _ in 0..n {
+                self.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.grip])?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Leaves a shelf or compartment toward the front, then rises to the transit height.
+    pub fn retreat(&mut self) -> Result<bool, SimError> {
+        let (tcp, _) = self.env().tcp_pose_rot();
+        let mut ok = true;
+        if tcp[1] > 0.03 && tcp[2] < 0.64 {
+            ok &= self.go([tcp[0], Y_FRONT, tcp[2]], true, 0.7)?;
+        }
+        let (tcp, _) = self.env().tcp_pose_rot();
+        if tcp[2] < Z_SAFE - 0.01 {
+            ok &= self.go([tcp[0], tcp[1], Z_SAFE], true, 0.8)?;
+        }
+        Ok(ok)
+    }
+
+    /// Free-space move to above `xy` at the transit height (lower where the arm cannot reach that
+    /// high), turning the gripper to ψ on the way.
+    fn transit(&mut self, xy: [f64; 2], psi: f64) -> Result<bool, SimError> {
+        self.transit_tilted(xy, psi, 0.0)
+    }
+
+    fn transit_tilted(&mut self, xy: [f64; 2], psi: f64, tilt: f64) -> Result<bool, SimError> {
+        let ok = self.retreat()?;
+        self.psi = psi;
+        self.tilt = tilt;
+        let rot = math::euler_to_mat(gripper_euler(psi, tilt));
+        let kin = self.env().kinematics();
+        let z = [Z_SAFE, 0.55, 0.52, 0.50].into_iter().find(|&z| kin.reachable([xy[0], xy[1], z], &rot)).unwrap_or(0.50);
+        Ok(ok && self.go([xy[0], xy[1], z], false, 1.0)?)
+    }
+
+    /// A few steps of aimless motion at the transit height (play data has idle moments).
+    pub fn idle(&mut self) -> Result<(), SimError> {
+        self.retreat()?;
+        let x = self.rng.random_range(-0.15..0.3);
+        let y = self.rng.random_range(-0.3..-0.1);
+        let z = self.rng.random_range(0.52..0.65);
+        self.go([x, y, z], false, 0.6)?;
+        self.pause()
+    }
+
+    /// Runs a plan. Returns whether every motion arrived (a failed attempt is left as it is).
+    pub fn execute(&mut self, plan: &Plan) -> Result<bool, SimError> {
+        let r = self.execute_inner(plan)?;
+        self.pause()?;
+        Ok(r)
+    }
+
+    fn execute_inner(&mut self, plan: &Plan) -> Result<bool, SimError> {
+        match *plan {
+            Plan::OpenDrawer { handle, dx } => {
+                let hook = [handle[0] + dx, handle[1] + 0.028, 0.352];
+                self.grip = -1.0;
+                chain(&mut [
+                    &mut |t| t.transit([hook[0], hook[1]], HOME_YAW),
+                    &mut |t| t.go([hook[0], hook[1], 0.47], false, 1.0),
+                    &mut |t| t.go(hook, true, 0.5),
+                    &mut |t| {
+                        t.pause()?;
+                        let pull = 0.19 + t.rng.random_range(0.0..0.02);
+                        t.go([hook[0], hook[1] - pull, hook[2]], true, 0.45)
+                    },
+                    &mut |t| t.go([hook[0], hook[1] - 0.20, 0.47], true, 0.8),
+                ], self)
+            }
+            Plan::CloseDrawer { handle, q } => {
+                let front = [handle[0], handle[1] - 0.026, 0.352];
+                self.grip = -1.0;
+                chain(&mut [
+                    &mut |t| t.transit([front[0], front[1]], HOME_YAW),
+                    &mut |t| t.go([front[0], front[1], 0.47], false, 1.0),
+                    &mut |t| t.go(front, true, 0.5),
+                    &mut |t| t.go([front[0], front[1] + q + 0.006, front[2]], true, 0.5),
+                    &mut |t| t.go([front[0], front[1] + q - 0.02, 0.47], true, 0.8),
+                ], self)
+            }
+            Plan::Slide { handle, dx } => {
+                let at = [handle[0], handle[1], 0.51];
+                let front = [at[0], at[1] - 0.07, at[2]];
+                self.grip = 1.0;
+                chain(&mut [
+                    &mut |t| t.transit([front[0], front[1]], HOME_YAW),
+                    &mut |t| t.go(front, false, 1.0),
+                    &mut |t| t.go(at, true, 0.5),
+                    &mut |t| t.grip(-1.0).map(|_| true),
+                    &mut |t| t.go([at[0] + dx, at[1], at[2]], true, 0.45),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([at[0] + dx, front[1], at[2]], true, 0.7),
+                ], self)
+            }
+            Plan::Button { cap } => {
+                let above = [cap[0], cap[1], 0.53];
+                self.grip = -1.0;
+                chain(&mut [
+                    &mut |t| t.transit([above[0], above[1]], HOME_YAW),
+                    &mut |t| t.go(above, false, 1.0),
+                    &mut |t| t.go([cap[0], cap[1], 0.455], true, 0.4),
+                    &mut |t| t.go(above, true, 0.7),
+                ], self)
+            }
+            Plan::Switch { knob, up } => {
+                let d = [0.0, 0.5, 0.866_025];
+                let s = if up { 0.085 } else { -0.085 };
+                let at = [knob[0], knob[1], knob[2] - 0.0025];
+                let end = [at[0], at[1] + s * d[1], at[2] + s * d[2]];
+                let front = [at[0], at[1] - 0.10, at[2]];
+                self.grip = 1.0;
+                chain(&mut [
+                    &mut |t| t.transit_tilted([front[0], front[1]], HOME_YAW, SWITCH_TILT),
+                    &mut |t| t.go(front, false, 1.0),
+                    &mut |t| t.go(at, true, 0.5),
+                    &mut |t| t.grip(-1.0).map(|_| true),
+                    &mut |t| t.go(end, true, 0.4),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([end[0], end[1] - 0.10, end[2]], true, 0.7),
+                ], self)
+            }
+            Plan::Lift { pos, psi, from, .. } => {
+                self.grip = 1.0;
+                match from {
+                    Loc::Shelf => chain(&mut [
+                        &mut |t| t.transit([pos[0], Y_FRONT], psi),
+                        &mut |t| t.go([pos[0], Y_FRONT, pos[2] + 0.045], false, 1.0),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.045], true, 0.5),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                        &mut |t| t.grip(-1.0).map(|_| true),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.4),
+                        &mut |t| t.go([pos[0], Y_FRONT, pos[2] + 0.05], true, 0.5),
+                    ], self),
+                    _ => {
+                        let up = if from == Loc::Drawer { 0.14 } else { 0.09 };
+                        chain(&mut [
+                            &mut |t| t.transit([pos[0], pos[1]], psi),
+                            &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
+                            &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                            &mut |t| t.grip(-1.0).map(|_| true),
+                            &mut |t| t.go([pos[0], pos[1], pos[2] + up], true, 0.4),
+                        ], self)
+                    }
+                }
+            }
+            Plan::PlaceShelf { spot, psi } => {
+                let z = 0.505;
+                chain(&mut [
+                    &mut |t| t.transit([spot[0], Y_FRONT], psi),
+                    &mut |t| t.go([spot[0], Y_FRONT, z], false, 1.0),
+                    &mut |t| t.go([spot[0], spot[1], z], true, 0.5),
+                    &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([spot[0], spot[1], z], true, 0.4),
+                    &mut |t| t.go([spot[0], Y_FRONT, z], true, 0.6),
+                ], self)
+            }
+            Plan::PlaceDrawer { spot, psi } => chain(&mut [
+                &mut |t| t.transit(spot, psi),
+                &mut |t| t.go([spot[0], spot[1], 0.47], false, 1.0),
+                &mut |t| t.go([spot[0], spot[1], 0.345], true, 0.35),
+                &mut |t| t.grip(1.0).map(|_| true),
+                &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.6),
+            ], self),
+            Plan::Stack { pos, psi, .. } => chain(&mut [
+                &mut |t| t.transit([pos[0], pos[1]], psi),
+                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], false, 1.0),
+                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.25),
+                &mut |t| t.grip(1.0).map(|_| true),
+                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.12], true, 0.5),
+            ], self),
+            Plan::PutDown { spot, psi } => chain(&mut [
+                &mut |t| t.transit(spot, psi),
+                &mut |t| t.go([spot[0], spot[1], 0.52], false, 1.0),
+                &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
+                &mut |t| t.grip(1.0).map(|_| true),
+                &mut |t| t.go([spot[0], spot[1], 0.55], true, 0.6),
+            ], self),
+            Plan::Unstack { pos, psi, spot, .. } => {
+                self.grip = 1.0;
+                chain(&mut [
+                    &mut |t| t.transit([pos[0], pos[1]], psi),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], false, 1.0),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                    &mut |t| t.grip(-1.0).map(|_| true),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], true, 0.4),
+                    &mut |t| t.go([spot[0], spot[1], pos[2] + 0.09], true, 0.7),
+                    &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([spot[0], spot[1], 0.55], true, 0.6),
+                ], self)
+            }
+            Plan::Push { pos, dir, reach, .. } => {
+                let start = [pos[0] - dir * reach, pos[1], 0.47];
+                self.grip = -1.0;
+                chain(&mut [
+                    &mut |t| t.transit([start[0], start[1]], HOME_YAW),
+                    &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
+                    &mut |t| t.go(start, true, 0.5),
+                    &mut |t| t.go([start[0] + dir * 0.135, start[1], start[2]], true, 0.4),
+                    &mut |t| t.go([start[0] + dir * 0.115, start[1], 0.54], true, 0.6),
+                ], self)
+            }
+            Plan::Rotate { pos, psi0, psi1, .. } => {
+                self.grip = 1.0;
+                chain(&mut [
+                    &mut |t| t.transit([pos[0], pos[1]], psi0),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                    &mut |t| t.grip(-1.0).map(|_| true),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.4),
+                    &mut |t| {
+                        t.psi = psi1;
+                        t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.5)
+                    },
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.008], true, 0.3),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], true, 0.6),
+                ], self)
+            }
+            Plan::PushIntoDrawer { pos, back, end_y, .. } => {
+                let start = [pos[0], pos[1] + back, 0.47];
+                self.grip = -1.0;
+                chain(&mut [
+                    &mut |t| t.transit([start[0], start[1]], HOME_YAW),
+                    &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
+                    &mut |t| t.go(start, true, 0.5),
+                    &mut |t| t.go([start[0], end_y, start[2]], true, 0.4),
+                    &mut |t| t.go([start[0], end_y, 0.55], true, 0.6),
+                ], self)
+            }
+        }
+    }
+}
+
+/// CALVIN Euler angles of the gripper pointing down (roll π) at yaw ψ, tilted forward by `tilt`
+/// about world x: `R = Rx(tilt) · Rz(ψ) · Rx(π)`.
+pub fn gripper_euler(psi: f64, tilt: f64) -> Vec3 {
+    let down = math::euler_to_mat([PI, 0.0, psi]);
+    if tilt == 0.0 {
+        return [PI, 0.0, psi];
+    }
+    let (s, c) = tilt.sin_cos();
+    let rx = [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]];
+    let e = math::mat_to_euler(&math::mat_mul(&rx, &down));
+    // Keep roll near +π so that the target does not jump by 2π.
+    [if e[0] < 0.0 { e[0] + 2.0 * PI } else { e[0] }, e[1], e[2]]
+}
+
+type Phase<'p, 'r, A> = &'p mut dyn FnMut(&mut Teleop<'r, A>) -> Result<bool, SimError>;
+
+/// Runs phases in order, with occasional pauses between them; stops at the first that fails.
+fn chain<'r, A: Actuator>(phases: &mut [Phase<'_, 'r, A>], t: &mut Teleop<'r, A>) -> Result<bool, SimError> {
+    for (i, phase) in phases.iter_mut().enumerate() {
+        if i > 0 {
+            t.pause()?;
+        }
+        if !phase(t)? {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
