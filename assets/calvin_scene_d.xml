@@ -73,13 +73,13 @@
       <geom name="table_back_right" type="box" pos="0.30 0.10 0.42" size="0.14 0.08 0.02" material="wood"/>
       <geom name="table_back_strip" type="box" pos="-0.10 0.17 0.42" size="0.26 0.01 0.02" material="wood"/>
       <geom name="table_under_plank" type="box" pos="-0.10 0.09 0.405" size="0.26 0.07 0.005" material="wood"/>
-      <!-- cabinet: side walls, partition, back wall, and a narrow top plate at the back, 0.66 - 0.68 m high
-           (CALVIN: 0.648; raised so that our top-down wrist fits over the shelf). LED and bulb sit on it. -->
-      <geom name="cabinet_left" type="box" pos="-0.43 0.1075 0.55" size="0.01 0.0725 0.11" material="cabinet"/>
-      <geom name="cabinet_right" type="box" pos="0.43 0.1075 0.55" size="0.01 0.0725 0.11" material="cabinet"/>
-      <geom name="cabinet_partition" type="box" pos="0.175 0.1075 0.55" size="0.008 0.0725 0.11" material="cabinet"/>
-      <geom name="cabinet_back" type="box" pos="0 0.17 0.55" size="0.44 0.01 0.11" material="cabinet"/>
-      <geom name="cabinet_top" type="box" pos="0 0.165 0.67" size="0.44 0.015 0.01" material="cabinet"/>
+      <!-- cabinet: side walls, partition, back wall, and a narrow top plate at the back (y >= 0.15) whose top is
+           at CALVIN's 0.648 m: narrow so that our top-down wrist fits over the shelf. LED and bulb sit on it. -->
+      <geom name="cabinet_left" type="box" pos="-0.43 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
+      <geom name="cabinet_right" type="box" pos="0.43 0.1075 0.534" size="0.01 0.0725 0.094" material="cabinet"/>
+      <geom name="cabinet_partition" type="box" pos="0.175 0.1075 0.534" size="0.008 0.0725 0.094" material="cabinet"/>
+      <geom name="cabinet_back" type="box" pos="0 0.17 0.534" size="0.44 0.01 0.094" material="cabinet"/>
+      <geom name="cabinet_top" type="box" pos="0 0.165 0.638" size="0.44 0.015 0.01" material="cabinet"/>
       <!-- button housing (front-left) and the slanted switch panel (right compartment) -->
       <geom name="button_housing" type="cylinder" pos="-0.12 -0.12 0.4475" size="0.034 0.0075" material="metal"/>
       <geom name="switch_panel" type="box" pos="0.27 0.0887 0.5325" size="0.05 0.005 0.075" euler="-0.5236 0 0" material="cabinet"/>
@@ -90,10 +90,10 @@
       </body>
 
       <!-- LED (toggled by the button) and light bulb (driven by the switch) -->
-      <body name="led_link" pos="-0.12 0.165 0.68">
+      <body name="led_link" pos="-0.12 0.165 0.648">
         <geom name="led" type="cylinder" pos="0 0 0.006" size="0.022 0.006" material="lamp_off"/>
       </body>
-      <body name="light_link" pos="0.30 0.165 0.68">
+      <body name="light_link" pos="0.30 0.165 0.648">
         <geom name="bulb_socket" type="cylinder" pos="0 0 0.008" size="0.014 0.008" material="metal"/>
         <geom name="bulb" type="sphere" pos="0 0 0.04" size="0.024" material="lamp_off"/>
       </body>
@@ -118,8 +118,8 @@
         <joint name="base__slide" type="slide" axis="-1 0 0" range="0 0.28" damping="8" frictionloss="4"/>
         <inertial pos="0.14 0 0.086" mass="1.54" diaginertia="0.02 0.02 0.02"/>
         <geom name="slide_panel" type="box" pos="0.14 0 0.086" size="0.14 0.008 0.086" material="dark_wood"/>
-        <geom name="slide_handle_bridge" type="box" pos="0.14 -0.026 0.07" size="0.008 0.018 0.008" material="metal"/>
-        <geom name="slide_handle" type="box" pos="0.14 -0.048 0.07" size="0.008 0.006 0.035" material="metal"/>
+        <geom name="slide_handle_bridge" type="box" pos="0.14 -0.021 0.07" size="0.008 0.013 0.008" material="metal"/>
+        <geom name="slide_handle" type="box" pos="0.14 -0.040 0.07" size="0.008 0.006 0.035" material="metal"/>
       </body>
 
       <!-- button: pushed down 0 .. 0.02 m, spring return (about 4 N at full travel) -->

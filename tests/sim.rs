@@ -210,16 +210,25 @@ fn moving_the_switch_up_turns_the_bulb_on() {
     let mut off = env.new_images().unwrap();
     env.render_images(&mut off).unwrap();
     // Open fingers straddle the knob from the front, close on it, slide it up the incline.
-    let steps = [([0.30, -0.05, 0.50], 1.0, 1.0), ([0.30, 0.048, 0.50], 0.5, 1.0), ([0.30, 0.048, 0.50], 0.5, -1.0)];
+    // The gripper tilted forward reaches the switch comfortably (as the play skill does).
+    let e = dtamp::play::skills::gripper_euler(e[2], 0.4);
+    let k = env.geom_pos(env.scene().ids.switch_geom);
+    let z = k[2] - 0.0025;
+    let steps = [([k[0], k[1] - 0.1, z], 1.0, 1.0), ([k[0], k[1], z], 0.5, 1.0), ([k[0], k[1], z], 0.5, -1.0)];
     for (p, speed, g) in steps {
         move_to(&mut env, &Waypoint { pos: p, euler: e, gripper: g }, speed, 0.01, 120, s).unwrap();
     }
     hold(&mut env, -1.0, 8).unwrap();
-    let top = [0.30, 0.048 + 0.5 * 0.085, 0.50 + 0.866 * 0.085];
+    let top = [k[0], k[1] + 0.5 * 0.085, z + 0.866 * 0.085];
     move_to(&mut env, &Waypoint { pos: top, euler: e, gripper: -1.0 }, 0.4, 0.01, 150, s).unwrap();
     let sw = env.scene_obs()[3];
     assert!(sw > 0.06, "switch moved to {sw}");
     assert!(env.logic().bulb, "bulb is on");
+    // Let go and move out of the camera's way, then look.
+    let back = [k[0], k[1] - 0.12, top[2]];
+    move_to(&mut env, &Waypoint { pos: back, euler: e, gripper: 1.0 }, 0.6, 0.01, 100, s).unwrap();
+    move_to(&mut env, &Waypoint { pos: [0.0, -0.25, 0.58], euler: e, gripper: 1.0 }, 1.0, 0.02, 100, s).unwrap();
+    assert!(env.logic().bulb, "the bulb stays on (the switch stays up)");
     let mut on = env.new_images().unwrap();
     env.render_images(&mut on).unwrap();
     // Yellow pixels (bulb on) appear in the static image.

@@ -16,12 +16,18 @@ use std::f64::consts::{FRAC_PI_2, PI};
 pub const Z_SAFE: f64 = 0.58;
 /// TCP y in front of the cabinet opening, where shelf approaches start.
 const Y_FRONT: f64 = -0.02;
+/// TCP y well in front of the cabinet (and the door handle), where transits to the shelf end.
+const Y_CLEAR: f64 = -0.10;
 /// Deepest TCP y on the shelf (the wrist meets the cabinet top plate beyond).
 const Y_SHELF_MAX: f64 = 0.095;
+/// Gripper yaw for pushing: the finger axis along y, so the closed fingers push with their wide face.
+const PUSH_YAW: f64 = HOME_YAW - FRAC_PI_2;
+/// How far the fingers travel when pushing a block sideways.
+const PUSH_TRAVEL: f64 = 0.15;
 /// Forward tilt of the gripper when it works the switch (extends the reach toward the cabinet).
 const SWITCH_TILT: f64 = 0.4;
-/// Front face of the cabinet's back wall.
-const SHELF_BACK: f64 = 0.16;
+/// Front edge of the cabinet's top plate: the hand must stay in front of it inside the shelf.
+const SHELF_PLATE: f64 = 0.15;
 /// Inner faces of the shelf compartment (left wall, partition).
 const SHELF_X: [f64; 2] = [-0.415, 0.163];
 /// Door panel half width and its x span at q = 0.
@@ -154,7 +160,7 @@ impl<'a> Ctx<'a> {
         x - hx > SHELF_X[0]
             && x + hx < SHELF_X[1]
             && (x + hx < d[0] || x - hx > d[1])
-            && y + h[1] < SHELF_BACK - 0.005
+            && y + h[1] < SHELF_PLATE - 0.005
             && y <= Y_SHELF_MAX
     }
 
@@ -175,6 +181,12 @@ impl<'a> Ctx<'a> {
         let button = self.env.geom_pos(self.env.scene().ids.button_geom);
         let near_button = (pos[0] - button[0]).abs() < h[0] + 0.04 && (pos[1] - button[1]).abs() < h[1] + 0.04;
         pos[1] + h[1] < front && !near_button
+    }
+
+    /// Whether the arm reaches every point with the gripper down at yaw ψ.
+    fn reach(&self, pts: &[Vec3], psi: f64) -> bool {
+        let rot = math::euler_to_mat([PI, 0.0, psi]);
+        pts.iter().all(|&p| self.env.kinematics().reachable(p, &rot))
     }
 
     /// Blocks standing on the table and free to be handled (nothing on top).
@@ -225,7 +237,9 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
             (0..30).find_map(|_| {
                 let x = rng.random_range(SHELF_X[0]..SHELF_X[1]);
                 let y = rng.random_range(0.06..0.085f64);
-                (ctx.shelf_access(x, y, psi) && ctx.clear_of_blocks([x, y], [f[0] + 0.015, f[1] + 0.015], &[b]))
+                (ctx.shelf_access(x, y, psi)
+                    && ctx.clear_of_blocks([x, y], [f[0] + 0.015, f[1] + 0.015], &[b])
+                    && ctx.reach(&[[x, y, 0.47], [x, y, 0.505]], psi))
                     .then_some(Plan::PlaceShelf { spot: [x, y], psi })
             })
         }
@@ -240,9 +254,13 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
             let hy = hand_half(psi)[1];
             let y_hi = (-0.19 - hy - 0.01).min(0.035 - q - f[1] - 0.015);
             let y_lo = -0.17 - q + f[1] + 0.015;
-            (y_lo < y_hi).then(|| {
-                let x = rng.random_range(0.0 + f[0] + 0.02..0.36 - f[0] - 0.02);
-                Plan::PlaceDrawer { spot: [x, rng.random_range(y_lo..y_hi)], psi }
+            if y_lo >= y_hi {
+                return None;
+            }
+            (0..10).find_map(|_| {
+                let spot = [rng.random_range(f[0] + 0.02..0.36 - f[0] - 0.02), rng.random_range(y_lo..y_hi)];
+                ctx.reach(&[[spot[0], spot[1], 0.345], [spot[0], spot[1], 0.47]], psi)
+                    .then_some(Plan::PlaceDrawer { spot, psi })
             })
         }
         Predicate::Place(_) => None,
@@ -252,13 +270,18 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
             let onto = *targets.get(rng.random_range(0..targets.len().max(1)))?;
             let psi_now = ctx.env.target_pose().1[2];
             let d = math::wrap_to_pi(2.0 * (block_yaw(&ctx.info, onto) - block_yaw(&ctx.info, b))) / 2.0;
-            Some(Plan::Stack { onto, pos: ctx.pos(onto), psi: psi_now + d })
+            let pos = ctx.pos(onto);
+            let psi = psi_now + d;
+            ctx.reach(&[[pos[0], pos[1], pos[2] + 0.05], [pos[0], pos[1], pos[2] + 0.12]], psi)
+                .then_some(Plan::Stack { onto, pos, psi })
         }
         Predicate::Unstack => {
             let b = Block::ALL.into_iter().find(|&b| matches!(sym.loc(b), Loc::OnBlock(_)) && !sym.covered(b))?;
             let psi = grasp_yaw(block_yaw(&ctx.info, b), ctx.is_cube(b), HOME_YAW);
             let spot = free_table_spot(ctx, b, rng)?;
-            Some(Plan::Unstack { block: b, pos: ctx.pos(b), psi, spot })
+            let pos = ctx.pos(b);
+            ctx.reach(&[[pos[0], pos[1], pos[2] + 0.005], [spot[0], spot[1], 0.47]], psi)
+                .then_some(Plan::Unstack { block: b, pos, psi, spot })
         }
         Predicate::Push(b, dx) => plan_push(ctx, b, dx.signum()),
         Predicate::Rotate(b, deg) => {
@@ -278,7 +301,12 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
                 .unwrap_or(yaw);
             let pos = ctx.pos(b);
             let h = hand_half(psi0);
-            ctx.clear_of_blocks([pos[0], pos[1]], [h[0].max(h[1]) * 0.6, h[0].max(h[1]) * 0.6], &[b])
+            let r = h[0].max(h[1]);
+            let grasp = [pos[0], pos[1], pos[2] + 0.005];
+            (ctx.clear_of_blocks([pos[0], pos[1]], [r * 0.6, r * 0.6], &[b])
+                && ctx.clear_of_cabinet(pos, [r, r])
+                && ctx.reach(&[grasp], psi0)
+                && ctx.reach(&[grasp], psi0 + turn))
                 .then_some(Plan::Rotate { block: b, pos, psi0, psi1: psi0 + turn })
         }
         Predicate::PushIntoDrawer => {
@@ -300,7 +328,12 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
                 .collect();
             let b = *cands.get(rng.random_range(0..cands.len().max(1)))?;
             let f = ctx.footprint(b);
-            Some(Plan::PushIntoDrawer { block: b, pos: ctx.pos(b), back: f[1] + 0.022, end_y: -0.18 - f[1] - 0.035 })
+            let pos = ctx.pos(b);
+            let back = f[1] + 0.022;
+            let end_y = -0.18 - f[1] - 0.035;
+            let start = [pos[0], pos[1] + back, 0.47];
+            (ctx.clear_of_cabinet(start, hand_half(HOME_YAW)) && ctx.reach(&[start, [pos[0], end_y, 0.47]], HOME_YAW))
+                .then_some(Plan::PushIntoDrawer { block: b, pos, back, end_y })
         }
     }
 }
@@ -309,7 +342,8 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
 pub fn plan_put_down(ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
     let b = ctx.sym.held()?;
     let spot = free_table_spot(ctx, b, rng)?;
-    Some(Plan::PutDown { spot, psi: ctx.env.target_pose().1[2] })
+    let psi = ctx.env.target_pose().1[2];
+    ctx.reach(&[[spot[0], spot[1], 0.47]], psi).then_some(Plan::PutDown { spot, psi })
 }
 
 fn drawer_clear_to_close(ctx: &Ctx) -> bool {
@@ -352,7 +386,9 @@ fn plan_lift(ctx: &Ctx, b: Block, link: TableLink) -> Option<Plan> {
         Loc::Drawer => ctx.info.drawer > DRAWER_OPEN_Q && pos[1] + h[1] < -0.19,
         _ => false,
     };
-    ok.then_some(Plan::Lift { block: b, pos, psi, from: loc })
+    let grasp = [pos[0], pos[1], pos[2] + 0.005];
+    let lifted = [pos[0], pos[1], pos[2] + 0.09];
+    (ok && ctx.reach(&[grasp, lifted], psi)).then_some(Plan::Lift { block: b, pos, psi, from: loc })
 }
 
 fn plan_push(ctx: &Ctx, b: Block, dir: f64) -> Option<Plan> {
@@ -361,17 +397,21 @@ fn plan_push(ctx: &Ctx, b: Block, dir: f64) -> Option<Plan> {
     }
     let p = ctx.pos(b);
     let f = ctx.footprint(b);
-    let travel = 0.135;
-    let end_x = p[0] + dir * travel;
+    let end_x = p[0] + dir * PUSH_TRAVEL;
     if end_x - f[0] < -0.07 || end_x + f[0] > 0.41 {
         return None;
     }
-    let reach = f[0] + 0.016 + 0.014;
+    // Closed fingers turned so that their 3.2 cm wide face pushes: x extent ±1 cm.
+    let reach = f[0] + 0.010 + 0.014;
+    let start = [p[0] - dir * reach, p[1], 0.47];
+    if !ctx.reach(&[start, [start[0] + dir * PUSH_TRAVEL, p[1], 0.47]], PUSH_YAW) {
+        return None;
+    }
     // The fingers' start and the block's sweep must be clear of the other blocks.
     let lo = (p[0] - dir * reach).min(end_x);
     let hi = (p[0] - dir * reach).max(end_x);
     let sweep_ok = ctx.clear_of_blocks([(lo + hi) / 2.0, p[1]], [(hi - lo) / 2.0 + f[0] + 0.01, f[1] + 0.01], &[b]);
-    sweep_ok.then_some(Plan::Push { block: b, pos: p, dir, reach })
+    (sweep_ok && ctx.clear_of_cabinet(start, hand_half(PUSH_YAW))).then_some(Plan::Push { block: b, pos: p, dir, reach })
 }
 
 impl<'r, A: Actuator> Teleop<'r, A> {
@@ -456,8 +496,8 @@ impl<'r, A: Actuator> Teleop<'r, A> {
     pub fn retreat(&mut self) -> Result<bool, SimError> {
         let (tcp, _) = self.env().tcp_pose_rot();
         let mut ok = true;
-        if tcp[1] > 0.03 && tcp[2] < 0.64 {
-            ok &= self.go([tcp[0], Y_FRONT, tcp[2]], true, 0.7)?;
+        if tcp[1] > Y_CLEAR + 0.02 && tcp[2] < 0.64 {
+            ok &= self.go([tcp[0], Y_CLEAR, tcp[2]], true, 0.7)?;
         }
         let (tcp, _) = self.env().tcp_pose_rot();
         if tcp[2] < Z_SAFE - 0.01 {
@@ -478,7 +518,7 @@ impl<'r, A: Actuator> Teleop<'r, A> {
         self.tilt = tilt;
         let rot = math::euler_to_mat(gripper_euler(psi, tilt));
         let kin = self.env().kinematics();
-        let z = [Z_SAFE, 0.55, 0.52, 0.50].into_iter().find(|&z| kin.reachable([xy[0], xy[1], z], &rot)).unwrap_or(0.50);
+        let z = [0.60, Z_SAFE, 0.55, 0.52, 0.50].into_iter().find(|&z| kin.reachable([xy[0], xy[1], z], &rot)).unwrap_or(0.50);
         Ok(ok && self.go([xy[0], xy[1], z], false, 1.0)?)
     }
 
@@ -572,13 +612,13 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 self.grip = 1.0;
                 match from {
                     Loc::Shelf => chain(&mut [
-                        &mut |t| t.transit([pos[0], Y_FRONT], psi),
-                        &mut |t| t.go([pos[0], Y_FRONT, pos[2] + 0.045], false, 1.0),
+                        &mut |t| t.transit([pos[0], Y_CLEAR], psi),
+                        &mut |t| t.go([pos[0], Y_CLEAR, pos[2] + 0.045], false, 1.0),
                         &mut |t| t.go([pos[0], pos[1], pos[2] + 0.045], true, 0.5),
                         &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
                         &mut |t| t.grip(-1.0).map(|_| true),
                         &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.4),
-                        &mut |t| t.go([pos[0], Y_FRONT, pos[2] + 0.05], true, 0.5),
+                        &mut |t| t.go([pos[0], Y_CLEAR, pos[2] + 0.05], true, 0.5),
                     ], self),
                     _ => {
                         let up = if from == Loc::Drawer { 0.14 } else { 0.09 };
@@ -595,13 +635,13 @@ impl<'r, A: Actuator> Teleop<'r, A> {
             Plan::PlaceShelf { spot, psi } => {
                 let z = 0.505;
                 chain(&mut [
-                    &mut |t| t.transit([spot[0], Y_FRONT], psi),
-                    &mut |t| t.go([spot[0], Y_FRONT, z], false, 1.0),
+                    &mut |t| t.transit([spot[0], Y_CLEAR], psi),
+                    &mut |t| t.go([spot[0], Y_CLEAR, z], false, 1.0),
                     &mut |t| t.go([spot[0], spot[1], z], true, 0.5),
                     &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
                     &mut |t| t.grip(1.0).map(|_| true),
                     &mut |t| t.go([spot[0], spot[1], z], true, 0.4),
-                    &mut |t| t.go([spot[0], Y_FRONT, z], true, 0.6),
+                    &mut |t| t.go([spot[0], Y_CLEAR, z], true, 0.6),
                 ], self)
             }
             Plan::PlaceDrawer { spot, psi } => chain(&mut [
@@ -643,11 +683,11 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 let start = [pos[0] - dir * reach, pos[1], 0.47];
                 self.grip = -1.0;
                 chain(&mut [
-                    &mut |t| t.transit([start[0], start[1]], HOME_YAW),
+                    &mut |t| t.transit([start[0], start[1]], PUSH_YAW),
                     &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
                     &mut |t| t.go(start, true, 0.5),
-                    &mut |t| t.go([start[0] + dir * 0.135, start[1], start[2]], true, 0.4),
-                    &mut |t| t.go([start[0] + dir * 0.115, start[1], 0.54], true, 0.6),
+                    &mut |t| t.go([start[0] + dir * PUSH_TRAVEL, start[1], start[2]], true, 0.35),
+                    &mut |t| t.go([start[0] + dir * (PUSH_TRAVEL - 0.02), start[1], 0.54], true, 0.6),
                 ], self)
             }
             Plan::Rotate { pos, psi0, psi1, .. } => {

@@ -326,11 +326,15 @@ impl Env {
         }
         let rot = math::euler_to_mat(target_euler);
         let q_ik = self.kin.solve(&q_prev, pos, &rot, &self.ik);
+        // Joint-speed limit: scale the whole step so the fastest joint moves at max_joint_vel
+        // (scaling keeps the direction of motion, so the TCP stays on its path).
         let max_dq = self.cfg.max_joint_vel * self.control_dt;
+        let largest = (0..7).map(|k| (q_ik[k] - q_prev[k]).abs()).fold(0.0, f64::max);
+        let scale = if largest > max_dq { max_dq / largest } else { 1.0 };
         {
             let ctrl = self.data.ctrl_mut();
             for k in 0..7 {
-                ctrl[ids.arm_act[k]] = q_prev[k] + (q_ik[k] - q_prev[k]).clamp(-max_dq, max_dq);
+                ctrl[ids.arm_act[k]] = q_prev[k] + scale * (q_ik[k] - q_prev[k]);
             }
             ctrl[ids.gripper_act] = if gripper > 0.0 { FINGER_OPEN } else { 0.0 };
         }
