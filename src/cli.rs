@@ -18,6 +18,8 @@ pub struct Cli {
 pub enum Command {
     /// Reset the scene, run a few scripted moves and write both cameras' PNGs.
     Render(RenderArgs),
+    /// Measure each scripted skill's success with the task oracle (a Markdown table).
+    Skills(SkillsArgs),
     /// Benchmarks (printed as tables).
     Bench(BenchArgs),
 }
@@ -37,6 +39,20 @@ pub struct RenderArgs {
     /// Output folder for the PNGs.
     #[arg(long, default_value = "out/render")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
+}
+
+#[derive(Args, Debug)]
+pub struct SkillsArgs {
+    /// Attempts per skill.
+    #[arg(long, default_value_t = 50)]
+    pub attempts: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Use the play style (speed, pauses, noise) instead of the exact scripts.
+    #[arg(long)]
+    pub play_style: bool,
     #[command(flatten)]
     pub config: ConfigArg,
 }
@@ -62,6 +78,7 @@ pub enum BenchWhat {
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Render(a) => render(&a),
+        Command::Skills(a) => skills(&a),
         Command::Bench(b) => match b.what {
             BenchWhat::Sim { steps, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
@@ -79,6 +96,31 @@ pub fn write_png(path: &Path, size: u32, rgb: &[u8]) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
     img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn skills(a: &SkillsArgs) -> Result<()> {
+    use crate::play::skills::Style;
+    let cfg = Config::load_or_default(a.config.config.as_deref())?;
+    let style = if a.play_style {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed);
+        Style::sample(&mut rng)
+    } else {
+        Style::EXACT
+    };
+    let t0 = std::time::Instant::now();
+    let stats = crate::play::measure::measure_all(&cfg, a.attempts, a.seed, style)?;
+    println!("| task | successes / attempts | success | mean steps |");
+    println!("|---|---|---|---|");
+    for s in &stats {
+        println!("| {} | {} / {} | {:.0} % | {:.0} |", s.task, s.successes, s.attempts, 100.0 * s.rate(), s.mean_steps);
+    }
+    let (ok, n): (usize, usize) = stats.iter().fold((0, 0), |(o, n), s| (o + s.successes, n + s.attempts));
+    println!(
+        "\nall skills: {ok} / {n} ({:.1} %), {:.0} s",
+        100.0 * ok as f64 / n.max(1) as f64,
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

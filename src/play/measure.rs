@@ -49,14 +49,32 @@ pub fn setup(env: &mut Env, task: usize, rng: &mut ChaCha8Rng, style: Style, sca
         Predicate::Unstack => {
             let top = rng.random_range(0..3);
             let bottom = (top + rng.random_range(1..3)) % 3;
-            let base = BlockPose { pos: [rng.random_range(0.05..0.3), rng.random_range(-0.13..-0.06), 0.46], yaw: poses[bottom].yaw };
+            let base = BlockPose {
+                pos: [rng.random_range(0.05..0.3), rng.random_range(-0.13..-0.06), 0.46],
+                yaw: poses[bottom].yaw,
+            };
             // Move the third block out of the way (onto the shelf's sampled pose or far right).
             let other = 3 - top - bottom;
             if poses[other].pos[1] < 0.0 {
                 poses[other] = BlockPose { pos: [-0.25, 0.075, 0.46], yaw: 0.0 };
             }
             poses[bottom] = base;
-            poses[top] = BlockPose { pos: [base.pos[0], base.pos[1], 0.5005], yaw: base.yaw + rng.random_range(-0.2..0.2) };
+            poses[top] =
+                BlockPose { pos: [base.pos[0], base.pos[1], 0.5005], yaw: base.yaw + rng.random_range(-0.2..0.2) };
+        }
+        Predicate::Lift(b, _, TableLink::Plank) => {
+            // On the open half of the shelf, the other two blocks on the table.
+            let q = art.slide;
+            let (lo, hi) = if q < 0.1 { (-0.36, -0.16) } else { (-0.03, 0.11) };
+            poses[b.index()] = BlockPose {
+                pos: [rng.random_range(lo..hi), rng.random_range(0.05..0.085), 0.46],
+                yaw: rng.random_range(-3.1..3.1),
+            };
+            let spots = [[0.06, -0.11], [0.26, -0.11]];
+            for (k, o) in Block::ALL.iter().filter(|&&o| o != b).enumerate() {
+                poses[o.index()] =
+                    BlockPose { pos: [spots[k][0], spots[k][1], 0.46], yaw: rng.random_range(-3.1..3.1) };
+            }
         }
         Predicate::PushIntoDrawer | Predicate::Place(TableLink::Drawer) => art.drawer = 0.22,
         _ => {}
@@ -83,7 +101,14 @@ pub fn setup(env: &mut Env, task: usize, rng: &mut ChaCha8Rng, style: Style, sca
 }
 
 /// Runs `attempts` attempts of `task`'s skill from random feasible states.
-pub fn measure_task(cfg: &Config, scene: &Arc<Scene>, task: usize, attempts: usize, seed: u64, style: Style) -> SkillStat {
+pub fn measure_task(
+    cfg: &Config,
+    scene: &Arc<Scene>,
+    task: usize,
+    attempts: usize,
+    seed: u64,
+    style: Style,
+) -> SkillStat {
     let mut env = Env::new(Arc::clone(scene), cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let scale = (cfg.sim.max_rel_pos, cfg.sim.max_rel_orn);

@@ -20,6 +20,8 @@ const Y_FRONT: f64 = -0.02;
 const Y_CLEAR: f64 = -0.10;
 /// Deepest TCP y on the shelf (the wrist meets the cabinet top plate beyond).
 const Y_SHELF_MAX: f64 = 0.095;
+/// Half extents (x, y) of the closed fingers at the home yaw, with 5 mm clearance.
+const CLOSED_FINGERS: [f64; 2] = [0.021, 0.015];
 /// Gripper yaw for pushing: the finger axis along y, so the closed fingers push with their wide face.
 const PUSH_YAW: f64 = HOME_YAW - FRAC_PI_2;
 /// How far the fingers travel when pushing a block sideways.
@@ -180,7 +182,8 @@ impl<'a> Ctx<'a> {
         let front = if (pos[0] - handle[0]).abs() < h[0] + 0.02 { handle[1] - 0.012 } else { 0.012 };
         let button = self.env.geom_pos(self.env.scene().ids.button_geom);
         let near_button = (pos[0] - button[0]).abs() < h[0] + 0.04 && (pos[1] - button[1]).abs() < h[1] + 0.04;
-        pos[1] + h[1] < front && !near_button
+        // The wrist (link 7, radius 4.5 cm) above the hand reaches the door panel's height too.
+        pos[1] + h[1].max(0.05) < front && !near_button
     }
 
     /// Whether the arm reaches every point with the gripper down at yaw ψ.
@@ -240,7 +243,7 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
                 (ctx.shelf_access(x, y, psi)
                     && ctx.clear_of_blocks([x, y], [f[0] + 0.015, f[1] + 0.015], &[b])
                     && ctx.reach(&[[x, y, 0.47], [x, y, 0.505]], psi))
-                    .then_some(Plan::PlaceShelf { spot: [x, y], psi })
+                .then_some(Plan::PlaceShelf { spot: [x, y], psi })
             })
         }
         Predicate::Place(TableLink::Drawer) => {
@@ -272,16 +275,23 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
             let d = math::wrap_to_pi(2.0 * (block_yaw(&ctx.info, onto) - block_yaw(&ctx.info, b))) / 2.0;
             let pos = ctx.pos(onto);
             let psi = psi_now + d;
-            ctx.reach(&[[pos[0], pos[1], pos[2] + 0.05], [pos[0], pos[1], pos[2] + 0.12]], psi)
-                .then_some(Plan::Stack { onto, pos, psi })
+            let h = hand_half(psi);
+            let f = footprint_half(ctx.half(b), block_yaw(&ctx.info, onto));
+            (ctx.reach(&[[pos[0], pos[1], pos[2] + 0.05], [pos[0], pos[1], pos[2] + 0.12]], psi)
+                && ctx.clear_of_cabinet(pos, [h[0].max(f[0]), h[1].max(f[1])]))
+            .then_some(Plan::Stack { onto, pos, psi })
         }
         Predicate::Unstack => {
             let b = Block::ALL.into_iter().find(|&b| matches!(sym.loc(b), Loc::OnBlock(_)) && !sym.covered(b))?;
             let psi = grasp_yaw(block_yaw(&ctx.info, b), ctx.is_cube(b), HOME_YAW);
             let spot = free_table_spot(ctx, b, rng)?;
             let pos = ctx.pos(b);
-            ctx.reach(&[[pos[0], pos[1], pos[2] + 0.005], [spot[0], spot[1], 0.47]], psi)
-                .then_some(Plan::Unstack { block: b, pos, psi, spot })
+            ctx.reach(&[[pos[0], pos[1], pos[2] + 0.005], [spot[0], spot[1], 0.47]], psi).then_some(Plan::Unstack {
+                block: b,
+                pos,
+                psi,
+                spot,
+            })
         }
         Predicate::Push(b, dx) => plan_push(ctx, b, dx.signum()),
         Predicate::Rotate(b, deg) => {
@@ -307,7 +317,7 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
                 && ctx.clear_of_cabinet(pos, [r, r])
                 && ctx.reach(&[grasp], psi0)
                 && ctx.reach(&[grasp], psi0 + turn))
-                .then_some(Plan::Rotate { block: b, pos, psi0, psi1: psi0 + turn })
+            .then_some(Plan::Rotate { block: b, pos, psi0, psi1: psi0 + turn })
         }
         Predicate::PushIntoDrawer => {
             if ctx.info.drawer < DRAWER_OPEN_Q {
@@ -323,7 +333,11 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
                     c == crate::sim::tasks::PartSet::of(&[crate::sim::Part::Table(TableLink::Base)])
                         && p[0] - f[0] > 0.02
                         && p[0] + f[0] < 0.34
-                        && ctx.clear_of_blocks([p[0], (p[1] - 0.18) / 2.0], [f[0] + 0.03, (p[1] + 0.18) / 2.0 + 0.05], &[b])
+                        && ctx.clear_of_blocks(
+                            [p[0], (p[1] - 0.18) / 2.0],
+                            [f[0] + 0.03, (p[1] + 0.18) / 2.0 + 0.05],
+                            &[b],
+                        )
                 })
                 .collect();
             let b = *cands.get(rng.random_range(0..cands.len().max(1)))?;
@@ -332,8 +346,10 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
             let back = f[1] + 0.022;
             let end_y = -0.18 - f[1] - 0.035;
             let start = [pos[0], pos[1] + back, 0.47];
-            (ctx.clear_of_cabinet(start, hand_half(HOME_YAW)) && ctx.reach(&[start, [pos[0], end_y, 0.47]], HOME_YAW))
-                .then_some(Plan::PushIntoDrawer { block: b, pos, back, end_y })
+            (ctx.clear_of_cabinet(start, hand_half(HOME_YAW))
+                && ctx.clear_of_blocks([start[0], start[1]], CLOSED_FINGERS, &[b])
+                && ctx.reach(&[start, [pos[0], end_y, 0.47]], HOME_YAW))
+            .then_some(Plan::PushIntoDrawer { block: b, pos, back, end_y })
         }
     }
 }
@@ -411,7 +427,10 @@ fn plan_push(ctx: &Ctx, b: Block, dir: f64) -> Option<Plan> {
     let lo = (p[0] - dir * reach).min(end_x);
     let hi = (p[0] - dir * reach).max(end_x);
     let sweep_ok = ctx.clear_of_blocks([(lo + hi) / 2.0, p[1]], [(hi - lo) / 2.0 + f[0] + 0.01, f[1] + 0.01], &[b]);
-    (sweep_ok && ctx.clear_of_cabinet(start, hand_half(PUSH_YAW))).then_some(Plan::Push { block: b, pos: p, dir, reach })
+    (sweep_ok
+        && ctx.clear_of_cabinet(start, hand_half(PUSH_YAW))
+        && ctx.clear_of_blocks([start[0], start[1]], [CLOSED_FINGERS[1], CLOSED_FINGERS[0]], &[b]))
+    .then_some(Plan::Push { block: b, pos: p, dir, reach })
 }
 
 impl<'r, A: Actuator> Teleop<'r, A> {
@@ -439,7 +458,8 @@ impl<'r, A: Actuator> Teleop<'r, A> {
         let dist = math::norm(math::sub(pos, self.env().target_pose().0));
         let te0 = self.env().target_pose().1;
         let turn = (0..3).map(|k| math::wrap_to_pi(euler[k] - te0[k]).abs()).fold(0.0, f64::max);
-        let budget = 40 + (2.0 * dist / (self.scale.0 * speed)) as usize + (2.0 * turn / (self.scale.1 * speed)) as usize;
+        let budget =
+            40 + (2.0 * dist / (self.scale.0 * speed)) as usize + (2.0 * turn / (self.scale.1 * speed)) as usize;
         let tol = if precise { 0.008 } else { 0.02 };
         for _ in 0..budget {
             let (tp, te) = self.env().target_pose();
@@ -500,10 +520,18 @@ impl<'r, A: Actuator> Teleop<'r, A> {
             ok &= self.go([tcp[0], Y_CLEAR, tcp[2]], true, 0.7)?;
         }
         let (tcp, _) = self.env().tcp_pose_rot();
-        if tcp[2] < Z_SAFE - 0.01 {
-            ok &= self.go([tcp[0], tcp[1], Z_SAFE], true, 0.8)?;
+        let z = self.safe_height([tcp[0], tcp[1]]);
+        if tcp[2] < z - 0.01 {
+            ok &= self.go([tcp[0], tcp[1], z], true, 0.8)?;
         }
         Ok(ok)
+    }
+
+    /// The highest transit height the arm reaches above `xy` with the current gripper orientation.
+    fn safe_height(&self, xy: [f64; 2]) -> f64 {
+        let rot = math::euler_to_mat(gripper_euler(self.psi, self.tilt));
+        let kin = self.env().kinematics();
+        [0.60, Z_SAFE, 0.55, 0.52, 0.50].into_iter().find(|&z| kin.reachable([xy[0], xy[1], z], &rot)).unwrap_or(0.50)
     }
 
     /// Free-space move to above `xy` at the transit height (lower where the arm cannot reach that
@@ -516,9 +544,7 @@ impl<'r, A: Actuator> Teleop<'r, A> {
         let ok = self.retreat()?;
         self.psi = psi;
         self.tilt = tilt;
-        let rot = math::euler_to_mat(gripper_euler(psi, tilt));
-        let kin = self.env().kinematics();
-        let z = [0.60, Z_SAFE, 0.55, 0.52, 0.50].into_iter().find(|&z| kin.reachable([xy[0], xy[1], z], &rot)).unwrap_or(0.50);
+        let z = self.safe_height(xy);
         Ok(ok && self.go([xy[0], xy[1], z], false, 1.0)?)
     }
 
@@ -544,52 +570,64 @@ impl<'r, A: Actuator> Teleop<'r, A> {
             Plan::OpenDrawer { handle, dx } => {
                 let hook = [handle[0] + dx, handle[1] + 0.028, 0.352];
                 self.grip = -1.0;
-                chain(&mut [
-                    &mut |t| t.transit([hook[0], hook[1]], HOME_YAW),
-                    &mut |t| t.go([hook[0], hook[1], 0.47], false, 1.0),
-                    &mut |t| t.go(hook, true, 0.5),
-                    &mut |t| {
-                        t.pause()?;
-                        let pull = 0.19 + t.rng.random_range(0.0..0.02);
-                        t.go([hook[0], hook[1] - pull, hook[2]], true, 0.45)
-                    },
-                    &mut |t| t.go([hook[0], hook[1] - 0.20, 0.47], true, 0.8),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([hook[0], hook[1]], HOME_YAW),
+                        &mut |t| t.go([hook[0], hook[1], 0.47], false, 1.0),
+                        &mut |t| t.go(hook, true, 0.5),
+                        &mut |t| {
+                            t.pause()?;
+                            let pull = 0.19 + t.rng.random_range(0.0..0.02);
+                            t.go([hook[0], hook[1] - pull, hook[2]], true, 0.45)
+                        },
+                        &mut |t| t.go([hook[0], hook[1] - 0.20, 0.47], true, 0.8),
+                    ],
+                    self,
+                )
             }
             Plan::CloseDrawer { handle, q } => {
                 let front = [handle[0], handle[1] - 0.026, 0.352];
                 self.grip = -1.0;
-                chain(&mut [
-                    &mut |t| t.transit([front[0], front[1]], HOME_YAW),
-                    &mut |t| t.go([front[0], front[1], 0.47], false, 1.0),
-                    &mut |t| t.go(front, true, 0.5),
-                    &mut |t| t.go([front[0], front[1] + q + 0.006, front[2]], true, 0.5),
-                    &mut |t| t.go([front[0], front[1] + q - 0.02, 0.47], true, 0.8),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([front[0], front[1]], HOME_YAW),
+                        &mut |t| t.go([front[0], front[1], 0.47], false, 1.0),
+                        &mut |t| t.go(front, true, 0.5),
+                        &mut |t| t.go([front[0], front[1] + q + 0.006, front[2]], true, 0.5),
+                        &mut |t| t.go([front[0], front[1] + q - 0.02, 0.47], true, 0.8),
+                    ],
+                    self,
+                )
             }
             Plan::Slide { handle, dx } => {
                 let at = [handle[0], handle[1], 0.51];
                 let front = [at[0], at[1] - 0.07, at[2]];
                 self.grip = 1.0;
-                chain(&mut [
-                    &mut |t| t.transit([front[0], front[1]], HOME_YAW),
-                    &mut |t| t.go(front, false, 1.0),
-                    &mut |t| t.go(at, true, 0.5),
-                    &mut |t| t.grip(-1.0).map(|_| true),
-                    &mut |t| t.go([at[0] + dx, at[1], at[2]], true, 0.45),
-                    &mut |t| t.grip(1.0).map(|_| true),
-                    &mut |t| t.go([at[0] + dx, front[1], at[2]], true, 0.7),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([front[0], front[1]], HOME_YAW),
+                        &mut |t| t.go(front, false, 1.0),
+                        &mut |t| t.go(at, true, 0.5),
+                        &mut |t| t.grip(-1.0).map(|_| true),
+                        &mut |t| t.go([at[0] + dx, at[1], at[2]], true, 0.45),
+                        &mut |t| t.grip(1.0).map(|_| true),
+                        &mut |t| t.go([at[0] + dx, front[1], at[2]], true, 0.7),
+                    ],
+                    self,
+                )
             }
             Plan::Button { cap } => {
                 let above = [cap[0], cap[1], 0.53];
                 self.grip = -1.0;
-                chain(&mut [
-                    &mut |t| t.transit([above[0], above[1]], HOME_YAW),
-                    &mut |t| t.go(above, false, 1.0),
-                    &mut |t| t.go([cap[0], cap[1], 0.455], true, 0.4),
-                    &mut |t| t.go(above, true, 0.7),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([above[0], above[1]], HOME_YAW),
+                        &mut |t| t.go(above, false, 1.0),
+                        &mut |t| t.go([cap[0], cap[1], 0.455], true, 0.4),
+                        &mut |t| t.go(above, true, 0.7),
+                    ],
+                    self,
+                )
             }
             Plan::Switch { knob, up } => {
                 let d = [0.0, 0.5, 0.866_025];
@@ -598,125 +636,158 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 let end = [at[0], at[1] + s * d[1], at[2] + s * d[2]];
                 let front = [at[0], at[1] - 0.10, at[2]];
                 self.grip = 1.0;
-                chain(&mut [
-                    &mut |t| t.transit_tilted([front[0], front[1]], HOME_YAW, SWITCH_TILT),
-                    &mut |t| t.go(front, false, 1.0),
-                    &mut |t| t.go(at, true, 0.5),
-                    &mut |t| t.grip(-1.0).map(|_| true),
-                    &mut |t| t.go(end, true, 0.4),
-                    &mut |t| t.grip(1.0).map(|_| true),
-                    &mut |t| t.go([end[0], end[1] - 0.10, end[2]], true, 0.7),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit_tilted([front[0], front[1]], HOME_YAW, SWITCH_TILT),
+                        &mut |t| t.go(front, false, 1.0),
+                        &mut |t| t.go(at, true, 0.5),
+                        &mut |t| t.grip(-1.0).map(|_| true),
+                        &mut |t| t.go(end, true, 0.4),
+                        &mut |t| t.grip(1.0).map(|_| true),
+                        &mut |t| t.go([end[0], end[1] - 0.10, end[2]], true, 0.7),
+                    ],
+                    self,
+                )
             }
             Plan::Lift { pos, psi, from, .. } => {
                 self.grip = 1.0;
                 match from {
-                    Loc::Shelf => chain(&mut [
-                        &mut |t| t.transit([pos[0], Y_CLEAR], psi),
-                        &mut |t| t.go([pos[0], Y_CLEAR, pos[2] + 0.045], false, 1.0),
-                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.045], true, 0.5),
-                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
-                        &mut |t| t.grip(-1.0).map(|_| true),
-                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.4),
-                        &mut |t| t.go([pos[0], Y_CLEAR, pos[2] + 0.05], true, 0.5),
-                    ], self),
-                    _ => {
-                        let up = if from == Loc::Drawer { 0.14 } else { 0.09 };
-                        chain(&mut [
-                            &mut |t| t.transit([pos[0], pos[1]], psi),
-                            &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
+                    Loc::Shelf => chain(
+                        &mut [
+                            &mut |t| t.transit([pos[0], Y_CLEAR], psi),
+                            &mut |t| t.go([pos[0], Y_CLEAR, pos[2] + 0.045], false, 1.0),
+                            &mut |t| t.go([pos[0], pos[1], pos[2] + 0.045], true, 0.5),
                             &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
                             &mut |t| t.grip(-1.0).map(|_| true),
-                            &mut |t| t.go([pos[0], pos[1], pos[2] + up], true, 0.4),
-                        ], self)
+                            &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.4),
+                            &mut |t| t.go([pos[0], Y_CLEAR, pos[2] + 0.05], true, 0.5),
+                        ],
+                        self,
+                    ),
+                    _ => {
+                        let up = if from == Loc::Drawer { 0.14 } else { 0.09 };
+                        chain(
+                            &mut [
+                                &mut |t| t.transit([pos[0], pos[1]], psi),
+                                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
+                                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                                &mut |t| t.grip(-1.0).map(|_| true),
+                                &mut |t| t.go([pos[0], pos[1], pos[2] + up], true, 0.4),
+                            ],
+                            self,
+                        )
                     }
                 }
             }
             Plan::PlaceShelf { spot, psi } => {
                 let z = 0.505;
-                chain(&mut [
-                    &mut |t| t.transit([spot[0], Y_CLEAR], psi),
-                    &mut |t| t.go([spot[0], Y_CLEAR, z], false, 1.0),
-                    &mut |t| t.go([spot[0], spot[1], z], true, 0.5),
-                    &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
-                    &mut |t| t.grip(1.0).map(|_| true),
-                    &mut |t| t.go([spot[0], spot[1], z], true, 0.4),
-                    &mut |t| t.go([spot[0], Y_CLEAR, z], true, 0.6),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([spot[0], Y_CLEAR], psi),
+                        &mut |t| t.go([spot[0], Y_CLEAR, z], false, 1.0),
+                        &mut |t| t.go([spot[0], spot[1], z], true, 0.5),
+                        &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
+                        &mut |t| t.grip(1.0).map(|_| true),
+                        &mut |t| t.go([spot[0], spot[1], z], true, 0.4),
+                        &mut |t| t.go([spot[0], Y_CLEAR, z], true, 0.6),
+                    ],
+                    self,
+                )
             }
-            Plan::PlaceDrawer { spot, psi } => chain(&mut [
-                &mut |t| t.transit(spot, psi),
-                &mut |t| t.go([spot[0], spot[1], 0.47], false, 1.0),
-                &mut |t| t.go([spot[0], spot[1], 0.345], true, 0.35),
-                &mut |t| t.grip(1.0).map(|_| true),
-                &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.6),
-            ], self),
-            Plan::Stack { pos, psi, .. } => chain(&mut [
-                &mut |t| t.transit([pos[0], pos[1]], psi),
-                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], false, 1.0),
-                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.25),
-                &mut |t| t.grip(1.0).map(|_| true),
-                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.12], true, 0.5),
-            ], self),
-            Plan::PutDown { spot, psi } => chain(&mut [
-                &mut |t| t.transit(spot, psi),
-                &mut |t| t.go([spot[0], spot[1], 0.52], false, 1.0),
-                &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
-                &mut |t| t.grip(1.0).map(|_| true),
-                &mut |t| t.go([spot[0], spot[1], 0.55], true, 0.6),
-            ], self),
-            Plan::Unstack { pos, psi, spot, .. } => {
-                self.grip = 1.0;
-                chain(&mut [
+            Plan::PlaceDrawer { spot, psi } => chain(
+                &mut [
+                    &mut |t| t.transit(spot, psi),
+                    &mut |t| t.go([spot[0], spot[1], 0.47], false, 1.0),
+                    &mut |t| t.go([spot[0], spot[1], 0.345], true, 0.35),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.6),
+                ],
+                self,
+            ),
+            Plan::Stack { pos, psi, .. } => chain(
+                &mut [
                     &mut |t| t.transit([pos[0], pos[1]], psi),
                     &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], false, 1.0),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
-                    &mut |t| t.grip(-1.0).map(|_| true),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], true, 0.4),
-                    &mut |t| t.go([spot[0], spot[1], pos[2] + 0.09], true, 0.7),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.25),
+                    &mut |t| t.grip(1.0).map(|_| true),
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.12], true, 0.5),
+                ],
+                self,
+            ),
+            Plan::PutDown { spot, psi } => chain(
+                &mut [
+                    &mut |t| t.transit(spot, psi),
+                    &mut |t| t.go([spot[0], spot[1], 0.52], false, 1.0),
                     &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
                     &mut |t| t.grip(1.0).map(|_| true),
                     &mut |t| t.go([spot[0], spot[1], 0.55], true, 0.6),
-                ], self)
+                ],
+                self,
+            ),
+            Plan::Unstack { pos, psi, spot, .. } => {
+                self.grip = 1.0;
+                chain(
+                    &mut [
+                        &mut |t| t.transit([pos[0], pos[1]], psi),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], false, 1.0),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                        &mut |t| t.grip(-1.0).map(|_| true),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], true, 0.4),
+                        &mut |t| t.go([spot[0], spot[1], pos[2] + 0.09], true, 0.7),
+                        &mut |t| t.go([spot[0], spot[1], 0.47], true, 0.3),
+                        &mut |t| t.grip(1.0).map(|_| true),
+                        &mut |t| t.go([spot[0], spot[1], 0.55], true, 0.6),
+                    ],
+                    self,
+                )
             }
             Plan::Push { pos, dir, reach, .. } => {
                 let start = [pos[0] - dir * reach, pos[1], 0.47];
                 self.grip = -1.0;
-                chain(&mut [
-                    &mut |t| t.transit([start[0], start[1]], PUSH_YAW),
-                    &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
-                    &mut |t| t.go(start, true, 0.5),
-                    &mut |t| t.go([start[0] + dir * PUSH_TRAVEL, start[1], start[2]], true, 0.35),
-                    &mut |t| t.go([start[0] + dir * (PUSH_TRAVEL - 0.02), start[1], 0.54], true, 0.6),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([start[0], start[1]], PUSH_YAW),
+                        &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
+                        &mut |t| t.go(start, true, 0.5),
+                        &mut |t| t.go([start[0] + dir * PUSH_TRAVEL, start[1], start[2]], true, 0.35),
+                        &mut |t| t.go([start[0] + dir * (PUSH_TRAVEL - 0.02), start[1], 0.54], true, 0.6),
+                    ],
+                    self,
+                )
             }
             Plan::Rotate { pos, psi0, psi1, .. } => {
                 self.grip = 1.0;
-                chain(&mut [
-                    &mut |t| t.transit([pos[0], pos[1]], psi0),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
-                    &mut |t| t.grip(-1.0).map(|_| true),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.4),
-                    &mut |t| {
-                        t.psi = psi1;
-                        t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.5)
-                    },
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.008], true, 0.3),
-                    &mut |t| t.grip(1.0).map(|_| true),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], true, 0.6),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([pos[0], pos[1]], psi0),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
+                        &mut |t| t.grip(-1.0).map(|_| true),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.4),
+                        &mut |t| {
+                            t.psi = psi1;
+                            t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.5)
+                        },
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.008], true, 0.3),
+                        &mut |t| t.grip(1.0).map(|_| true),
+                        &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], true, 0.6),
+                    ],
+                    self,
+                )
             }
             Plan::PushIntoDrawer { pos, back, end_y, .. } => {
                 let start = [pos[0], pos[1] + back, 0.47];
                 self.grip = -1.0;
-                chain(&mut [
-                    &mut |t| t.transit([start[0], start[1]], HOME_YAW),
-                    &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
-                    &mut |t| t.go(start, true, 0.5),
-                    &mut |t| t.go([start[0], end_y, start[2]], true, 0.4),
-                    &mut |t| t.go([start[0], end_y, 0.55], true, 0.6),
-                ], self)
+                chain(
+                    &mut [
+                        &mut |t| t.transit([start[0], start[1]], HOME_YAW),
+                        &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
+                        &mut |t| t.go(start, true, 0.5),
+                        &mut |t| t.go([start[0], end_y, start[2]], true, 0.4),
+                        &mut |t| t.go([start[0], end_y, 0.55], true, 0.6),
+                    ],
+                    self,
+                )
             }
         }
     }

@@ -353,9 +353,7 @@ fn pushed(s: &BlockInfo, e: &BlockInfo, dx: f64) -> bool {
 }
 
 fn lifted(s: &BlockInfo, e: &BlockInfo, dz: f64, link: TableLink) -> bool {
-    e.pos[2] - s.pos[2] > dz
-        && e.contacts == PartSet::of(&[Part::Robot])
-        && s.contacts.contains(Part::Table(link))
+    e.pos[2] - s.pos[2] > dz && e.contacts == PartSet::of(&[Part::Robot]) && s.contacts.contains(Part::Table(link))
 }
 
 fn placed(s: &SceneInfo, e: &SceneInfo, link: TableLink) -> bool {
