@@ -102,3 +102,56 @@ pub fn print_sim(config: &Config, b: &SimBench) {
         124.0 / b.render_cpu_ms
     );
 }
+
+/// Collection throughput with 1 and 2 workers at the configured image sizes (episodes of
+/// `frames / 2` frames; frames/s counts generation and writing, not the final index).
+pub fn bench_collect(config: &Config, frames: usize) -> Result<()> {
+    let mut cfg = config.clone();
+    cfg.collect.episode_frames = (frames / 2).max(50);
+    println!(
+        "| workers | frames | seconds | frames/s | (render {}×{} + {}×{}, stored {}×{} + {}×{}) |",
+        cfg.render.static_size,
+        cfg.render.static_size,
+        cfg.render.gripper_size,
+        cfg.render.gripper_size,
+        cfg.collect.static_size,
+        cfg.collect.static_size,
+        cfg.collect.gripper_size,
+        cfg.collect.gripper_size
+    );
+    println!("|---|---|---|---|---|");
+    for workers in [1usize, 2] {
+        let dir = std::env::temp_dir().join(format!("dtamp-bench-collect-{}-{workers}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
+        let factory: crate::sim::pool::EnvFactory = {
+            let scene = Arc::clone(&scene);
+            let cfg = cfg.clone();
+            Arc::new(move |_| Env::with_renderer(Arc::clone(&scene), &cfg))
+        };
+        let pool = crate::sim::pool::EnvPool::new(workers, factory);
+        std::fs::create_dir_all(&dir)?;
+        let progress = Arc::new(crate::play::collect::Progress::default());
+        let job_cfg = cfg.clone();
+        let p2 = Arc::clone(&progress);
+        let d2 = dir.clone();
+        let deflate = cfg.collect.deflate;
+        let t0 = Instant::now();
+        let mut n = 0;
+        pool.map_streaming(
+            (0..2).collect(),
+            move |env, e| crate::play::collect::generate_episode(env, &job_cfg, e, e as u64, &p2),
+            |_, r| {
+                if let Ok(ep) = r {
+                    n += ep.len();
+                    let _ = crate::data::store::write_episode(&d2, &ep, deflate);
+                }
+            },
+            || {},
+        );
+        let secs = t0.elapsed().as_secs_f64();
+        println!("| {workers} | {n} | {secs:.1} | {:.0} | |", n as f64 / secs);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}

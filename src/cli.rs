@@ -18,6 +18,8 @@ pub struct Cli {
 pub enum Command {
     /// Reset the scene, run a few scripted moves and write both cameras' PNGs.
     Render(RenderArgs),
+    /// Collect scripted play data into an HDF5 dataset folder (crash-safe, resumable).
+    Collect(CollectArgs),
     /// Measure each scripted skill's success with the task oracle (a Markdown table).
     Skills(SkillsArgs),
     /// Benchmarks (printed as tables).
@@ -39,6 +41,26 @@ pub struct RenderArgs {
     /// Output folder for the PNGs.
     #[arg(long, default_value = "out/render")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
+}
+
+#[derive(Args, Debug)]
+pub struct CollectArgs {
+    /// Frames to collect (default: collect.frames in the config).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Worker threads, each with its own environment and GL context (default: collect.workers).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Dataset folder.
+    #[arg(long, default_value = "calvin_data/play")]
+    pub out: PathBuf,
+    /// Continue an interrupted collection in --out from its complete episodes.
+    #[arg(long)]
+    pub resume: bool,
     #[command(flatten)]
     pub config: ConfigArg,
 }
@@ -73,18 +95,31 @@ pub enum BenchWhat {
         #[command(flatten)]
         config: ConfigArg,
     },
+    /// Collection frames/s with 1 and 2 workers (a temporary dataset, deleted afterwards).
+    Collect {
+        /// Frames per measurement.
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+        #[command(flatten)]
+        config: ConfigArg,
+    },
 }
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Render(a) => render(&a),
         Command::Skills(a) => skills(&a),
+        Command::Collect(a) => collect(&a),
         Command::Bench(b) => match b.what {
             BenchWhat::Sim { steps, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
                 let r = crate::bench::bench_sim(&cfg, steps)?;
                 crate::bench::print_sim(&cfg, &r);
                 Ok(())
+            }
+            BenchWhat::Collect { frames, config } => {
+                let cfg = Config::load_or_default(config.config.as_deref())?;
+                crate::bench::bench_collect(&cfg, frames)
             }
         },
     }
@@ -96,6 +131,27 @@ pub fn write_png(path: &Path, size: u32, rgb: &[u8]) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
     img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn collect(a: &CollectArgs) -> Result<()> {
+    let cfg = Config::load_or_default(a.config.config.as_deref())?;
+    let frames = a.frames.unwrap_or(cfg.collect.frames);
+    let workers = a.workers.unwrap_or(cfg.collect.workers);
+    println!("collecting {frames} frames with {workers} workers into {}: {}", a.out.display(), crate::play::collect::describe(&cfg.collect));
+    let s = crate::play::collect::collect(&cfg, &a.out, frames, workers, a.seed, a.resume, true)?;
+    println!(
+        "{} episodes, {} frames, {} annotated tasks, evaluation pairs 1/2/3 tasks: {} / {} / {}, {:.0} s ({:.0} frames/s){}",
+        s.episodes,
+        s.frames,
+        s.annotated_tasks,
+        s.pairs[0],
+        s.pairs[1],
+        s.pairs[2],
+        s.seconds,
+        s.frames as f64 / s.seconds,
+        if s.replaced_workers > 0 { format!(", {} worker environments rebuilt", s.replaced_workers) } else { String::new() }
+    );
     Ok(())
 }
 
@@ -154,4 +210,19 @@ fn render(a: &RenderArgs) -> Result<()> {
     }
     println!("wrote {} PNGs to {}", 2 * phases.len(), a.out.display());
     Ok(())
+}
+
+/// A progress bar with ETA (hidden when `show` is false, e.g. in tests).
+pub fn progress_bar(len: u64, show: bool, label: &str) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{label:>8} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} ({{per_sec}}, ETA {{eta}}) {{msg}}"
+        ))
+        .expect("template"),
+    );
+    bar
 }

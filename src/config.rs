@@ -2,7 +2,7 @@
 //! the binary; `--config FILE` replaces it. Unknown keys and out-of-range values are rejected
 //! before any work starts, with an error naming the file, the key and the value.
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The embedded CPU default configuration.
@@ -18,15 +18,39 @@ pub enum ConfigError {
     Invalid { file: String, key: String, value: String, reason: String },
 }
 
-#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
     pub sim: SimConfig,
     pub render: RenderConfig,
+    pub collect: CollectConfig,
+}
+
+/// Play-data collection (`[collect]`).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CollectConfig {
+    /// Frames collected by `dtamp collect` when `--frames` is not given.
+    pub frames: usize,
+    /// Frames per continuous episode (the last one may be shorter if the scene gets stuck).
+    pub episode_frames: usize,
+    /// Stored image sizes (rendered at `[render]` sizes, then area-resampled, like CALVIN's resize).
+    pub static_size: u32,
+    pub gripper_size: u32,
+    /// gzip level of the HDF5 datasets (1 fast … 9 small).
+    pub deflate: u8,
+    /// Fraction of episodes kept for validation (the evaluation pairs come from them).
+    pub validation_fraction: f64,
+    /// Probability of an idle motion instead of a task between skills.
+    pub idle_prob: f64,
+    /// Longest evaluation pair (frames) for 1, 2 and 3 tasks.
+    pub pair_max_len: [usize; 3],
+    /// Worker threads when `--workers` is not given.
+    pub workers: usize,
 }
 
 /// Simulator and controller settings (`[sim]`).
-#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
     /// Physics steps per control step (control runs at 1 / (substeps · timestep) Hz).
@@ -49,7 +73,7 @@ pub struct SimConfig {
 }
 
 /// Camera image sizes (`[render]`).
-#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RenderConfig {
     pub static_size: u32,
@@ -67,6 +91,11 @@ impl Config {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
         Config::from_toml_str(&text, &file)
+    }
+
+    /// The configuration as TOML (stored with every dataset and run).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
     }
 
     /// Loads `path` if given, else the embedded default.

@@ -2,6 +2,7 @@
 //! drives the arm only through `Env::step` with the same 7-d relative actions a learner outputs, and
 //! the measurement of each skill's success.
 
+pub mod collect;
 pub mod measure;
 pub mod motion;
 pub mod skills;

@@ -44,6 +44,15 @@ pub trait Actuator {
     fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError>;
 }
 
+impl<T: Actuator + ?Sized> Actuator for &mut T {
+    fn env(&self) -> &Env {
+        (**self).env()
+    }
+    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError> {
+        (**self).act(action)
+    }
+}
+
 /// Steps the environment directly.
 pub struct Direct<'a>(pub &'a mut Env);
 
