@@ -138,7 +138,11 @@ fn collect(a: &CollectArgs) -> Result<()> {
     let cfg = Config::load_or_default(a.config.config.as_deref())?;
     let frames = a.frames.unwrap_or(cfg.collect.frames);
     let workers = a.workers.unwrap_or(cfg.collect.workers);
-    println!("collecting {frames} frames with {workers} workers into {}: {}", a.out.display(), crate::play::collect::describe(&cfg.collect));
+    println!(
+        "collecting {frames} frames with {workers} workers into {}: {}",
+        a.out.display(),
+        crate::play::collect::describe(&cfg.collect)
+    );
     let s = crate::play::collect::collect(&cfg, &a.out, frames, workers, a.seed, a.resume, true)?;
     println!(
         "{} episodes, {} frames, {} annotated tasks, evaluation pairs 1/2/3 tasks: {} / {} / {}, {:.0} s ({:.0} frames/s){}",
@@ -150,7 +154,11 @@ fn collect(a: &CollectArgs) -> Result<()> {
         s.pairs[2],
         s.seconds,
         s.frames as f64 / s.seconds,
-        if s.replaced_workers > 0 { format!(", {} worker environments rebuilt", s.replaced_workers) } else { String::new() }
+        if s.replaced_workers > 0 {
+            format!(", {} worker environments rebuilt", s.replaced_workers)
+        } else {
+            String::new()
+        }
     );
     Ok(())
 }

@@ -94,8 +94,18 @@ pub fn write_episode(dir: &Path, ep: &EpisodeData, deflate: u8) -> Result<PathBu
             .map_err(|x| StoreError::Invalid { file: tmp.display().to_string(), message: x.to_string() })?;
         let img_g = ArrayView4::from_shape((l, hg, hg, 3), &ep.rgb_gripper)
             .map_err(|x| StoreError::Invalid { file: tmp.display().to_string(), message: x.to_string() })?;
-        f.new_dataset_builder().with_data(img_s).chunk((1, hs, hs, 3)).deflate(deflate).create("rgb_static").map_err(&e)?;
-        f.new_dataset_builder().with_data(img_g).chunk((1, hg, hg, 3)).deflate(deflate).create("rgb_gripper").map_err(&e)?;
+        f.new_dataset_builder()
+            .with_data(img_s)
+            .chunk((1, hs, hs, 3))
+            .deflate(deflate)
+            .create("rgb_static")
+            .map_err(&e)?;
+        f.new_dataset_builder()
+            .with_data(img_g)
+            .chunk((1, hg, hg, 3))
+            .deflate(deflate)
+            .create("rgb_gripper")
+            .map_err(&e)?;
         let chunk_rows = l.clamp(1, 512);
         for (name, arr) in [
             ("robot_obs", rows(&ep.robot_obs)),
@@ -181,7 +191,8 @@ impl Meta {
 }
 
 fn write_vu(f: &hdf5::File, name: &str, s: &str, e: &dyn Fn(hdf5::Error) -> StoreError) -> Result<(), StoreError> {
-    let v: VarLenUnicode = s.parse().map_err(|_| StoreError::Invalid { file: name.into(), message: "bad string".into() })?;
+    let v: VarLenUnicode =
+        s.parse().map_err(|_| StoreError::Invalid { file: name.into(), message: "bad string".into() })?;
     f.new_attr::<VarLenUnicode>().create(name).map_err(e)?.write_scalar(&v).map_err(e)
 }
 
@@ -258,7 +269,10 @@ fn read_i64_2d(f: &hdf5::File, name: &str, file: &Path, cols: usize) -> Result<V
     let d = dataset(f, name, file)?;
     let shape = d.shape();
     if shape.len() != 2 || (shape[0] > 0 && shape[1] != cols) {
-        return Err(StoreError::Invalid { file: file.display().to_string(), message: format!("`{name}` has shape {shape:?}") });
+        return Err(StoreError::Invalid {
+            file: file.display().to_string(),
+            message: format!("`{name}` has shape {shape:?}"),
+        });
     }
     d.read_raw::<i64>().map_err(h5err(file))
 }
@@ -273,7 +287,12 @@ pub fn read_meta(dir: &Path) -> Result<Meta, StoreError> {
     let ep = read_i64_2d(&f, "episodes", &path, 4)?;
     let episodes = ep
         .chunks(4)
-        .map(|r| EpisodeEntry { index: r[0] as usize, start: r[1] as usize, len: (r[2] - r[1] + 1) as usize, validation: r[3] != 0 })
+        .map(|r| EpisodeEntry {
+            index: r[0] as usize,
+            start: r[1] as usize,
+            len: (r[2] - r[1] + 1) as usize,
+            validation: r[3] != 0,
+        })
         .collect();
     let ann = read_i64_2d(&f, "annotations", &path, 3)?;
     let annotations = ann.chunks(3).map(|r| (r[0] as usize, r[1] as usize, r[2] as u64)).collect();
@@ -334,7 +353,10 @@ pub fn read_episode(dir: &Path, index: usize) -> Result<EpisodeData, StoreError>
     let rg = dataset(&f, "rgb_gripper", &path)?;
     let (ss, gs) = (static_size as usize, gripper_size as usize);
     if rs.shape() != [l, ss, ss, 3] || rg.shape() != [l, gs, gs, 3] {
-        return Err(StoreError::Invalid { file: path.display().to_string(), message: "image datasets have the wrong shape".into() });
+        return Err(StoreError::Invalid {
+            file: path.display().to_string(),
+            message: "image datasets have the wrong shape".into(),
+        });
     }
     Ok(EpisodeData {
         index,

@@ -71,11 +71,7 @@ impl Actuator for Recorder<'_> {
         self.env.state().write_flat(&mut self.state);
         self.ep.sim_state.extend_from_slice(&self.state);
         let clipped: [f64; 7] = std::array::from_fn(|k| {
-            if k == 6 {
-                if action[6] >= 0.0 { 1.0 } else { -1.0 }
-            } else {
-                action[k].clamp(-1.0, 1.0)
-            }
+            if k == 6 { if action[6] >= 0.0 { 1.0 } else { -1.0 } } else { action[k].clamp(-1.0, 1.0) }
         });
         self.ep.rel_actions.push(clipped);
         self.env.step(&clipped)?;
@@ -251,7 +247,12 @@ pub fn collect(
     bar.finish_and_clear();
     if !failures.is_empty() {
         // Failed episodes are reported; finished ones are kept. A rerun with --resume redoes them.
-        bail!("{} of {} episodes failed (the others are saved; rerun with --resume):\n  {}", failures.len(), todo.len(), failures.join("\n  "));
+        bail!(
+            "{} of {} episodes failed (the others are saved; rerun with --resume):\n  {}",
+            failures.len(),
+            todo.len(),
+            failures.join("\n  ")
+        );
     }
     let meta = finalize(cfg, dir, n_episodes, seed, &pool, show_progress)?;
     let annotated = meta.annotations.iter().map(|a| a.2.count_ones() as usize).sum();
@@ -291,7 +292,8 @@ fn episode_len(dir: &Path, e: usize) -> Result<usize, StoreError> {
 fn finalize(cfg: &Config, dir: &Path, n_episodes: usize, seed: u64, pool: &EnvPool, show: bool) -> Result<Meta> {
     let c = &cfg.collect;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5151);
-    let n_val = ((n_episodes as f64 * c.validation_fraction).round() as usize).clamp(usize::from(n_episodes > 1), n_episodes);
+    let n_val =
+        ((n_episodes as f64 * c.validation_fraction).round() as usize).clamp(usize::from(n_episodes > 1), n_episodes);
     let mut order: Vec<usize> = (0..n_episodes).collect();
     for i in (1..order.len()).rev() {
         order.swap(i, rng.random_range(0..=i));
@@ -315,8 +317,10 @@ fn finalize(cfg: &Config, dir: &Path, n_episodes: usize, seed: u64, pool: &EnvPo
     pool.map_streaming(
         jobs,
         move |env, (e, offset, validation)| {
-            let ep = read_episode(&d, e).map_err(|err| SimError::BadAction { action: vec![], reason: err.to_string() })?;
-            let ann: Vec<(usize, usize, u64)> = ep.annotations.iter().map(|&(a, b, t)| (a + offset, b + offset, t)).collect();
+            let ep =
+                read_episode(&d, e).map_err(|err| SimError::BadAction { action: vec![], reason: err.to_string() })?;
+            let ann: Vec<(usize, usize, u64)> =
+                ep.annotations.iter().map(|&(a, b, t)| (a + offset, b + offset, t)).collect();
             let pairs = if validation {
                 let infos = episode_infos(env, &ep)?;
                 episode_pairs(&infos, offset, max_len)

@@ -89,9 +89,7 @@ pub fn setup(env: &mut Env, task: usize, rng: &mut ChaCha8Rng, style: Style, sca
         })?;
         let mut t = Teleop::new(Direct(env), rng, style, scale);
         t.execute(&lift).ok()?;
-        if Ctx::new(env).sym.held().is_none() {
-            return None;
-        }
+        Ctx::new(env).sym.held()?;
     }
     let ctx = Ctx::new(env);
     if ctx.sym.blocks.contains(&Loc::Lost) {

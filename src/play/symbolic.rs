@@ -57,7 +57,7 @@ impl Symbolic {
 
     /// Whether some block rests on `b`.
     pub fn covered(&self, b: Block) -> bool {
-        self.blocks.iter().any(|l| *l == Loc::OnBlock(b))
+        self.blocks.contains(&Loc::OnBlock(b))
     }
 }
 

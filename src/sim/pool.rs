@@ -203,7 +203,10 @@ fn worker_loop(id: usize, rx: Receiver<Msg>, done: Sender<Done>, factory: EnvFac
             Err(p) => (Err(JobError::Panicked { worker: id, message: panic_message(p.as_ref()) }), true),
         };
         if rebuild {
-            eprintln!("env worker {id}: {} — rebuilding its environment", result.as_ref().err().map(|e| e.to_string()).unwrap_or_default());
+            eprintln!(
+                "env worker {id}: {} — rebuilding its environment",
+                result.as_ref().err().map(|e| e.to_string()).unwrap_or_default()
+            );
             drop(env.take()); // the old env (and its GL context) goes first
             env = factory(id).ok();
             replaced.fetch_add(1, Ordering::SeqCst);
