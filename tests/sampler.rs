@@ -137,8 +137,8 @@ fn batches_are_deterministic_and_augmentation_is_shared_per_time_slot() {
     // Prefetching yields the same batches and reports its waiting time.
     let mut s = Sampler::new(Arc::clone(&d), c, 5).unwrap();
     let mut p = Prefetcher::new(2, move || s.next_dtamp(&ActionSource::Raw));
-    assert_eq!(p.next(), x);
-    assert_eq!(p.next(), x2);
+    assert_eq!(p.next_batch(), x);
+    assert_eq!(p.next_batch(), x2);
     assert!((0.0..=1.0).contains(&p.wait_fraction()));
 }
 

@@ -363,7 +363,7 @@ impl<B: Send + 'static> Prefetcher<B> {
     }
 
     /// The next batch (blocks only if the producer is behind).
-    pub fn next(&mut self) -> B {
+    pub fn next_batch(&mut self) -> B {
         let t0 = Instant::now();
         let b = self.rx.recv().expect("prefetch thread alive");
         self.waited += t0.elapsed();
