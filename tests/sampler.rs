@@ -13,7 +13,7 @@ fn data(lens: &[usize], size: usize) -> PlayData {
         for _ in 0..l {
             let f = d.frames();
             d.images.extend(std::iter::repeat_n((f % 256) as u8, size * size * 3));
-            d.rel_actions.push([f as f32, 0.5, -0.5, 0.1, 0.2, 0.3, if f % 2 == 0 { 1.0 } else { -1.0 }]);
+            d.rel_actions.push([f as f32, 0.5, -0.5, 0.1, 0.2, 0.3, if f.is_multiple_of(2) { 1.0 } else { -1.0 }]);
             let mut s = [0f32; STATE_DIM];
             s[0] = f as f32;
             s[1] = 3.0;
