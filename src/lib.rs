@@ -9,3 +9,4 @@ pub mod config;
 pub mod data;
 pub mod play;
 pub mod sim;
+pub mod viz;

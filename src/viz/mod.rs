@@ -1,0 +1,3 @@
+//! Visualisation: headless charts (egui_plot) and image strips.
+
+pub mod plot;
