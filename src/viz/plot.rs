@@ -15,11 +15,15 @@ pub struct Series {
     pub points: Vec<[f64; 2]>,
 }
 
+/// One bar: (name, value, error half-width).
+pub type BarValue = (String, f64, f64);
+/// A group of bars at one x position: (group label, bars).
+pub type BarGroup = (String, Vec<BarValue>);
+
 /// What to draw.
 pub enum Chart<'a> {
     Lines(&'a [Series]),
-    /// Groups of bars: (group label, [(bar name, value, error half-width)]).
-    Bars(&'a [(String, Vec<(String, f64, f64)>)]),
+    Bars(&'a [BarGroup]),
 }
 
 /// Renders a chart to a PNG file (written atomically).
