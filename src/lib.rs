@@ -9,4 +9,5 @@ pub mod config;
 pub mod data;
 pub mod play;
 pub mod sim;
+pub mod train;
 pub mod viz;

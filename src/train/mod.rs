@@ -1,0 +1,4 @@
+//! Training: stages, checkpoints, metrics.
+
+pub mod checkpoint;
+pub mod metrics;
