@@ -95,7 +95,7 @@ pub fn verify(ckpt: &Path) -> Result<()> {
 /// The newest checkpoint that verifies; damaged ones are reported through `warn` and skipped.
 pub fn latest_valid(dir: &Path, mut warn: impl FnMut(&str)) -> Option<(u64, PathBuf)> {
     let mut all = list(dir);
-    all.sort_unstable_by(|a, b| b.0.cmp(&a.0));
+    all.sort_unstable_by_key(|x| std::cmp::Reverse(x.0));
     for (step, p) in all {
         match verify(&p) {
             Ok(()) => return Some((step, p)),

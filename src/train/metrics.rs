@@ -40,10 +40,13 @@ impl MetricsLog {
     }
 }
 
+/// Per-stage, per-key series of (step, value).
+pub type MetricSeries = BTreeMap<String, BTreeMap<String, Vec<[f64; 2]>>>;
+
 /// Reads `metrics.jsonl` into per-stage, per-key series of (step, value).
-pub fn read(path: &Path) -> Result<BTreeMap<String, BTreeMap<String, Vec<[f64; 2]>>>> {
+pub fn read(path: &Path) -> Result<MetricSeries> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out: BTreeMap<String, BTreeMap<String, Vec<[f64; 2]>>> = BTreeMap::new();
+    let mut out = MetricSeries::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
