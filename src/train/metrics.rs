@@ -57,10 +57,11 @@ pub fn read(path: &Path) -> Result<MetricSeries> {
         let step = v["step"].as_f64().unwrap_or(0.0);
         if let Some(obj) = v.as_object() {
             for (k, x) in obj {
-                if k != "stage" && k != "step" {
-                    if let Some(x) = x.as_f64() {
-                        out.entry(stage.clone()).or_default().entry(k.clone()).or_default().push([step, x]);
-                    }
+                if k != "stage"
+                    && k != "step"
+                    && let Some(x) = x.as_f64()
+                {
+                    out.entry(stage.clone()).or_default().entry(k.clone()).or_default().push([step, x]);
                 }
             }
         }
