@@ -103,11 +103,12 @@ pub fn print_sim(config: &Config, b: &SimBench) {
     );
 }
 
-/// Collection throughput with 1 and 2 workers at the configured image sizes (episodes of
-/// `frames / 2` frames; frames/s counts generation and writing, not the final index).
+/// Collection throughput with 1 and 2 workers at the configured image sizes (8 episodes of
+/// `frames / 8` frames, so that writing overlaps generation as in a real collection; frames/s counts
+/// generation and writing, not the final index).
 pub fn bench_collect(config: &Config, frames: usize) -> Result<()> {
     let mut cfg = config.clone();
-    cfg.collect.episode_frames = (frames / 2).max(50);
+    cfg.collect.episode_frames = (frames / 8).max(50);
     println!(
         "| workers | frames | seconds | frames/s | (render {}×{} + {}×{}, stored {}×{} + {}×{}) |",
         cfg.render.static_size,
@@ -139,7 +140,7 @@ pub fn bench_collect(config: &Config, frames: usize) -> Result<()> {
         let t0 = Instant::now();
         let mut n = 0;
         pool.map_streaming(
-            (0..2).collect(),
+            (0..8).collect(),
             move |env, e| crate::play::collect::generate_episode(env, &job_cfg, e, e as u64, &p2),
             |_, r| {
                 if let Ok(ep) = r {
