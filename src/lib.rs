@@ -6,5 +6,6 @@
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod nn;
 pub mod play;
 pub mod sim;

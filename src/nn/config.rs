@@ -1,0 +1,522 @@
+//! Typed, validated TOML configuration of every network, loss and sampler (`configs/nn/*.toml`).
+//!
+//! [`NnConfig`] is self-contained so that the top-level `Config` can embed it as an `[nn]` table.
+//! Unknown keys are rejected (`deny_unknown_fields`); [`NnConfig::validate`] checks ranges and
+//! the shape arithmetic (conv stacks, decoder output size, U-Net horizon) and names the offending
+//! key in its error. Where the paper and the released code differ, the code's behaviour is the
+//! default and the paper's is a switch (see the `*_mode`/enum keys).
+
+use serde::Deserialize;
+use std::path::Path;
+
+/// The paper/code numbers (128 px, N = 300, batch 32 × 16, …).
+pub const PAPER_TOML: &str = include_str!("../../configs/nn/paper.toml");
+/// A smaller CPU default (64 px, U-Net dim 32 mults 1-2-4, hidden 256, batch 8 × 16).
+pub const CPU_TOML: &str = include_str!("../../configs/nn/cpu.toml");
+/// A tiny configuration for tests (runs in seconds).
+pub const TINY_TOML: &str = include_str!("../../configs/nn/tiny.toml");
+
+#[derive(Debug, thiserror::Error)]
+pub enum NnConfigError {
+    #[error("cannot read nn config file {file}: {source}")]
+    Io { file: String, source: std::io::Error },
+    #[error("nn config {file}: {message}")]
+    Parse { file: String, message: String },
+    /// `key` is relative to the nn table (e.g. `unet.dim_mults`).
+    #[error("nn config key `{key}` = {value}: {reason}")]
+    Invalid { key: String, value: String, reason: String },
+}
+
+/// What the networks see of a state.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ObsMode {
+    /// The CALVIN variant: one static-camera RGB image, a perception CNN, an image decoder.
+    Rgb,
+    /// The paper's D4RL variant (reference §6): min–max-normalised robot_obs + scene_obs, identity
+    /// perception, no decoder.
+    State,
+}
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NnConfig {
+    pub obs: ObsMode,
+    /// Square RGB image side (rgb mode).
+    pub image_size: usize,
+    /// State vector size (state mode; 15 robot_obs + 24 scene_obs = 39).
+    pub state_dim: usize,
+    /// D: size of the milestone vector g = [g^a ; g^c]; each encoder half has d = D/2.
+    pub goal_dim: usize,
+    pub perception: PerceptionConfig,
+    pub encoder: EncoderConfig,
+    pub actor: ActorConfig,
+    pub critic: CriticConfig,
+    pub decoder: DecoderConfig,
+    pub unet: UnetConfig,
+    pub diffusion: DiffusionConfig,
+    pub planner: PlannerConfig,
+    pub dtamp: DtampConfig,
+    pub lmp: LmpConfig,
+}
+
+/// Perception CNN (rgb mode): conv stack (ReLU), spatial softmax, MLP, L2 normalisation.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PerceptionConfig {
+    /// Output channels of each conv layer (reference: 32, 64, 64).
+    pub channels: Vec<usize>,
+    /// Square kernel of each conv layer (reference: 8, 4, 3).
+    pub kernels: Vec<usize>,
+    /// Stride of each conv layer (reference: 4, 2, 1); no padding.
+    pub strides: Vec<usize>,
+    /// Hs: width of the two hidden layers after the spatial softmax (DTAMP 512; LMP uses `lmp.perception_hidden`).
+    pub hidden: usize,
+    /// Output embedding size (reference: 32 = D/2).
+    pub out_dim: usize,
+}
+
+/// Goal encoders f_ω (one in the actor, one in the critic): MLP → L2 normalisation.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderConfig {
+    pub hidden: Vec<usize>,
+}
+
+/// Actor π_ψ: MLP on [state embedding ; g^a_{k+1}], tanh output.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ActorConfig {
+    pub hidden: Vec<usize>,
+    pub layer_norm: bool,
+    /// Output size: the LMP skill size (16) on CALVIN, or a raw action size.
+    pub act_dim: usize,
+}
+
+/// Critic ensemble D_φ: heads on [state embedding ; action ; g^c], logits.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CriticConfig {
+    pub hidden: Vec<usize>,
+    pub layer_norm: bool,
+    /// Number of heads (code: 4; the paper says 5).
+    pub n_critics: usize,
+}
+
+/// Image decoder (rgb mode): Linear D → fc_dim, then transposed convs (no padding, ReLU, tanh last).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DecoderConfig {
+    pub fc_dim: usize,
+    /// Output channels of each transposed conv; the last must be 3.
+    pub channels: Vec<usize>,
+    pub kernels: Vec<usize>,
+    pub strides: Vec<usize>,
+}
+
+/// Temporal U-Net ε_θ (decision-diffuser's TemporalUnet).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct UnetConfig {
+    pub dim: usize,
+    pub dim_mults: Vec<usize>,
+    pub kernel: usize,
+    /// GroupNorm groups (8).
+    pub groups: usize,
+    /// Condition ε_θ on Δ/Δ_max (needed for minimum-temporal-distance guidance; code: false).
+    pub delta_condition: bool,
+    /// Probability of dropping the Δ condition in training (classifier-free guidance; 0.1).
+    pub condition_dropout: f64,
+}
+
+/// Latent diffusion (planner) training settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusionConfig {
+    /// H: latent points per plan, start and goal included (K = H − 2 milestones in between).
+    pub horizon: usize,
+    /// N: diffusion steps.
+    pub steps: usize,
+    /// s of the cosine schedule (0.008).
+    pub cosine_s: f64,
+    /// Δ_max: the largest interval between milestones in the data (normalises the Δ condition).
+    pub delta_max: usize,
+}
+
+/// Which reverse process the planner runs.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum SamplerKind {
+    /// The released code: DDPM posterior, N steps (default).
+    Ddpm,
+    /// Deterministic (η = 0) or stochastic DDIM on `ddim_steps` ≪ N evenly spaced steps (ours).
+    Ddim,
+    /// The paper's eq. (10): g^{n−1} ~ N(√ᾱ_{n−1} x̂_0, (1−ᾱ_{n−1}) I), N steps.
+    PaperEq10,
+}
+
+/// Planner sampling settings (inference).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerConfig {
+    pub sampler: SamplerKind,
+    /// Temperature on the initial and per-step noise (code: 0.5; 1.0 is the textbook sampler).
+    pub noise_scale: f64,
+    pub ddim_steps: usize,
+    pub ddim_eta: f64,
+    /// Clamp x̂_0 to ±clip_x0 in every step; 0 = off (code: off).
+    pub clip_x0: f64,
+    /// Minimum-temporal-distance guidance (paper eq. 13); needs `unet.delta_condition`.
+    pub guidance: bool,
+    /// β of eq. 13 (paper: 0.5).
+    pub guidance_beta: f64,
+    /// Δ_target / Δ_max (paper: 0.5).
+    pub delta_target: f64,
+}
+
+/// Which negatives the critic's BCE uses.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum NegativeMode {
+    /// CALVIN code: for each g^c_{i,k}, the nearest critic code of the other sequences (default).
+    Nearest,
+    /// D4RL code / paper's uniform s⁻: codes rolled by one sequence, time axis permuted.
+    Shuffled,
+}
+
+/// DTAMP unified objective and optimiser.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DtampConfig {
+    /// Sequences per batch (each of H frames).
+    pub batch_size: usize,
+    pub lr: f64,
+    pub adam_eps: f64,
+    /// Global gradient-norm clip; 0 = off (CALVIN code: off; D4RL code: 1.0).
+    pub grad_clip: f64,
+    /// λ̃ of the adaptive Q weight (0.05).
+    pub rl_coeff: f64,
+    /// α: weight of the diffusion loss (0.001).
+    pub diffusion_coeff: f64,
+    /// Weight of the reconstruction loss (50; ignored in state mode).
+    pub decoder_coeff: f64,
+    /// Updates during which the actor is trained by BC only (50 000).
+    pub warmup_updates: usize,
+    pub negatives: NegativeMode,
+}
+
+/// Play-LMP skill model (reference §2.8).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LmpConfig {
+    /// Robot action size (7: 6 end-effector dims + gripper).
+    pub action_dim: usize,
+    /// Skill latent size (16).
+    pub skill_dim: usize,
+    /// Frames per training window (16; windows shorter than this are padded by the sampler).
+    pub window: usize,
+    /// Hs of the LMP perceptions (256); conv stack and out_dim come from `[perception]`.
+    pub perception_hidden: usize,
+    pub recognition_hidden: usize,
+    pub recognition_layers: usize,
+    /// Proposal MLP width and number of hidden layers (256 × 3).
+    pub proposal_hidden: usize,
+    pub proposal_layers: usize,
+    /// Goal encoder of the proposal network (256, 256).
+    pub goal_encoder_hidden: Vec<usize>,
+    pub decoder_hidden: usize,
+    pub decoder_layers: usize,
+    /// Logistic mixture components per end-effector dim (10).
+    pub n_mixtures: usize,
+    /// Bins of the discretised likelihood (code: 10, because of a positional argument; TACO-RL: 256).
+    pub num_classes: usize,
+    pub log_scale_min: f64,
+    pub kl_coeff: f64,
+    /// Weight of KL(q ‖ sg(p)); the rest goes to KL(sg(q) ‖ p) (0.2).
+    pub kl_balance: f64,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub grad_clip: f64,
+}
+
+fn bad<T>(key: &str, value: impl std::fmt::Debug, reason: &str) -> Result<T, NnConfigError> {
+    Err(NnConfigError::Invalid { key: key.into(), value: format!("{value:?}"), reason: reason.into() })
+}
+
+fn positive(key: &str, v: usize) -> Result<(), NnConfigError> {
+    if v == 0 { bad(key, v, "must be positive") } else { Ok(()) }
+}
+
+fn positive_list(key: &str, v: &[usize]) -> Result<(), NnConfigError> {
+    if v.contains(&0) { bad(key, v, "every entry must be positive") } else { Ok(()) }
+}
+
+fn finite_in(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), NnConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) { Ok(()) } else { bad(key, v, &format!("must be in [{lo}, {hi}]")) }
+}
+
+impl PerceptionConfig {
+    /// Side of the last feature map for a `size`-pixel input, or an error naming the layer.
+    pub fn feature_size(&self, size: usize) -> Result<usize, NnConfigError> {
+        let mut s = size;
+        for (i, (&k, &st)) in self.kernels.iter().zip(&self.strides).enumerate() {
+            if s < k {
+                return bad(
+                    &format!("perception.kernels[{i}]"),
+                    k,
+                    &format!("larger than its {s}-pixel input (image_size {size})"),
+                );
+            }
+            s = (s - k) / st + 1;
+        }
+        Ok(s)
+    }
+}
+
+impl DecoderConfig {
+    /// Output side of the transposed-conv stack: s ↦ (s − 1)·stride + kernel, from 1×1.
+    pub fn output_size(&self) -> usize {
+        self.kernels.iter().zip(&self.strides).fold(1, |s, (&k, &st)| (s - 1) * st + k)
+    }
+}
+
+impl NnConfig {
+    pub fn paper() -> NnConfig {
+        NnConfig::from_toml_str(PAPER_TOML, "<embedded configs/nn/paper.toml>").expect("embedded paper.toml is valid")
+    }
+
+    pub fn cpu() -> NnConfig {
+        NnConfig::from_toml_str(CPU_TOML, "<embedded configs/nn/cpu.toml>").expect("embedded cpu.toml is valid")
+    }
+
+    pub fn tiny() -> NnConfig {
+        NnConfig::from_toml_str(TINY_TOML, "<embedded configs/nn/tiny.toml>").expect("embedded tiny.toml is valid")
+    }
+
+    pub fn load(path: &Path) -> Result<NnConfig, NnConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| NnConfigError::Io { file: file.clone(), source })?;
+        NnConfig::from_toml_str(&text, &file)
+    }
+
+    pub fn from_toml_str(text: &str, file: &str) -> Result<NnConfig, NnConfigError> {
+        let cfg: NnConfig =
+            toml::from_str(text).map_err(|e| NnConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// d = D/2: the size of each encoder's half of a milestone.
+    pub fn half_dim(&self) -> usize {
+        self.goal_dim / 2
+    }
+
+    /// Size of a perception embedding: the CNN's `out_dim` (rgb) or the raw state size (state).
+    pub fn embed_dim(&self) -> usize {
+        match self.obs {
+            ObsMode::Rgb => self.perception.out_dim,
+            ObsMode::State => self.state_dim,
+        }
+    }
+
+    /// Checks ranges and shape arithmetic; the error names the key (relative to the nn table).
+    pub fn validate(&self) -> Result<(), NnConfigError> {
+        if self.goal_dim < 2 || !self.goal_dim.is_multiple_of(2) {
+            return bad("goal_dim", self.goal_dim, "must be even and ≥ 2 (two encoder halves)");
+        }
+        match self.obs {
+            ObsMode::Rgb => self.validate_rgb()?,
+            ObsMode::State => positive("state_dim", self.state_dim)?,
+        }
+        positive_list("encoder.hidden", &self.encoder.hidden)?;
+        positive_list("actor.hidden", &self.actor.hidden)?;
+        positive("actor.act_dim", self.actor.act_dim)?;
+        positive_list("critic.hidden", &self.critic.hidden)?;
+        positive("critic.n_critics", self.critic.n_critics)?;
+        self.validate_unet()?;
+        self.validate_planner()?;
+        self.validate_dtamp()?;
+        self.validate_lmp()
+    }
+
+    fn validate_rgb(&self) -> Result<(), NnConfigError> {
+        let p = &self.perception;
+        if !(8..=1024).contains(&self.image_size) {
+            return bad("image_size", self.image_size, "must be in 8..=1024 pixels");
+        }
+        if p.channels.is_empty() {
+            return bad("perception.channels", &p.channels, "needs at least one conv layer");
+        }
+        if p.kernels.len() != p.channels.len() || p.strides.len() != p.channels.len() {
+            return bad(
+                "perception.kernels/strides",
+                (&p.kernels, &p.strides),
+                &format!("need one entry per conv layer ({})", p.channels.len()),
+            );
+        }
+        positive_list("perception.channels", &p.channels)?;
+        positive_list("perception.kernels", &p.kernels)?;
+        positive_list("perception.strides", &p.strides)?;
+        positive("perception.hidden", p.hidden)?;
+        positive("perception.out_dim", p.out_dim)?;
+        p.feature_size(self.image_size)?;
+        let d = &self.decoder;
+        if d.channels.is_empty() || d.kernels.len() != d.channels.len() || d.strides.len() != d.channels.len() {
+            return bad("decoder.channels/kernels/strides", (&d.channels, &d.kernels, &d.strides), "need equal, non-zero lengths");
+        }
+        positive("decoder.fc_dim", d.fc_dim)?;
+        positive_list("decoder.channels", &d.channels)?;
+        positive_list("decoder.kernels", &d.kernels)?;
+        positive_list("decoder.strides", &d.strides)?;
+        if d.channels.last() != Some(&3) {
+            return bad("decoder.channels", &d.channels, "the last layer must output 3 (RGB) channels");
+        }
+        if d.output_size() != self.image_size {
+            return bad(
+                "decoder.kernels/strides",
+                (&d.kernels, &d.strides),
+                &format!("produce {} px images but image_size is {}", d.output_size(), self.image_size),
+            );
+        }
+        Ok(())
+    }
+
+    fn validate_unet(&self) -> Result<(), NnConfigError> {
+        let u = &self.unet;
+        positive("unet.dim", u.dim)?;
+        positive("unet.groups", u.groups)?;
+        if u.dim_mults.is_empty() {
+            return bad("unet.dim_mults", &u.dim_mults, "needs at least one level");
+        }
+        positive_list("unet.dim_mults", &u.dim_mults)?;
+        if u.kernel == 0 || u.kernel.is_multiple_of(2) {
+            return bad("unet.kernel", u.kernel, "must be odd (same padding)");
+        }
+        for &m in &u.dim_mults {
+            if !(u.dim * m).is_multiple_of(u.groups) {
+                return bad("unet.dim_mults", &u.dim_mults, &format!("dim·mult = {} is not divisible by unet.groups", u.dim * m));
+            }
+        }
+        finite_in("unet.condition_dropout", u.condition_dropout, 0.0, 1.0)?;
+        let d = &self.diffusion;
+        let factor = 1usize << (u.dim_mults.len() - 1);
+        if d.horizon < 3 || !d.horizon.is_multiple_of(factor) {
+            return bad(
+                "diffusion.horizon",
+                d.horizon,
+                &format!("must be ≥ 3 and divisible by 2^(levels−1) = {factor} (unet.dim_mults)"),
+            );
+        }
+        if !(2..=10_000).contains(&d.steps) {
+            return bad("diffusion.steps", d.steps, "must be in 2..=10000");
+        }
+        finite_in("diffusion.cosine_s", d.cosine_s, 0.0, 1.0)?;
+        positive("diffusion.delta_max", d.delta_max)
+    }
+
+    fn validate_planner(&self) -> Result<(), NnConfigError> {
+        let p = &self.planner;
+        finite_in("planner.noise_scale", p.noise_scale, 0.0, 10.0)?;
+        if !(1..=self.diffusion.steps).contains(&p.ddim_steps) {
+            return bad("planner.ddim_steps", p.ddim_steps, "must be in 1..=diffusion.steps");
+        }
+        finite_in("planner.ddim_eta", p.ddim_eta, 0.0, 1.0)?;
+        finite_in("planner.clip_x0", p.clip_x0, 0.0, 1e6)?;
+        finite_in("planner.guidance_beta", p.guidance_beta, 0.0, 100.0)?;
+        finite_in("planner.delta_target", p.delta_target, 0.0, 1.0)?;
+        if p.guidance && !self.unet.delta_condition {
+            return bad("planner.guidance", true, "needs unet.delta_condition = true (ε_θ must see Δ)");
+        }
+        Ok(())
+    }
+
+    fn validate_dtamp(&self) -> Result<(), NnConfigError> {
+        let t = &self.dtamp;
+        if t.batch_size < 2 {
+            return bad("dtamp.batch_size", t.batch_size, "must be ≥ 2 (negatives come from other sequences)");
+        }
+        finite_in("dtamp.lr", t.lr, 1e-12, 1.0)?;
+        finite_in("dtamp.adam_eps", t.adam_eps, 1e-20, 1.0)?;
+        finite_in("dtamp.grad_clip", t.grad_clip, 0.0, 1e9)?;
+        finite_in("dtamp.rl_coeff", t.rl_coeff, 0.0, 1e3)?;
+        finite_in("dtamp.diffusion_coeff", t.diffusion_coeff, 0.0, 1e6)?;
+        finite_in("dtamp.decoder_coeff", t.decoder_coeff, 0.0, 1e6)
+    }
+
+    fn validate_lmp(&self) -> Result<(), NnConfigError> {
+        let l = &self.lmp;
+        if l.action_dim < 2 {
+            return bad("lmp.action_dim", l.action_dim, "must be ≥ 2 (motion dims + gripper)");
+        }
+        for (key, v) in [
+            ("lmp.skill_dim", l.skill_dim),
+            ("lmp.perception_hidden", l.perception_hidden),
+            ("lmp.recognition_hidden", l.recognition_hidden),
+            ("lmp.recognition_layers", l.recognition_layers),
+            ("lmp.proposal_hidden", l.proposal_hidden),
+            ("lmp.decoder_hidden", l.decoder_hidden),
+            ("lmp.decoder_layers", l.decoder_layers),
+            ("lmp.n_mixtures", l.n_mixtures),
+            ("lmp.batch_size", l.batch_size),
+        ] {
+            positive(key, v)?;
+        }
+        positive_list("lmp.goal_encoder_hidden", &l.goal_encoder_hidden)?;
+        if l.window < 2 {
+            return bad("lmp.window", l.window, "must be ≥ 2");
+        }
+        if l.num_classes < 2 {
+            return bad("lmp.num_classes", l.num_classes, "must be ≥ 2 bins");
+        }
+        finite_in("lmp.log_scale_min", l.log_scale_min, -50.0, 0.0)?;
+        finite_in("lmp.kl_coeff", l.kl_coeff, 0.0, 1e3)?;
+        finite_in("lmp.kl_balance", l.kl_balance, 0.0, 1.0)?;
+        finite_in("lmp.lr", l.lr, 1e-12, 1.0)?;
+        finite_in("lmp.grad_clip", l.grad_clip, 0.0, 1e9)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_configs_are_valid() {
+        assert_eq!(NnConfig::paper().image_size, 128);
+        assert_eq!(NnConfig::cpu().image_size, 64);
+        assert!(NnConfig::tiny().image_size <= 32);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let text = CPU_TOML.replace("n_critics = 4", "n_critics = 4\nn_critix = 5");
+        let err = NnConfig::from_toml_str(&text, "c.toml").unwrap_err().to_string();
+        assert!(err.contains("n_critix") && err.contains("c.toml"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let cases = [
+            (CPU_TOML, "dim_mults = [1, 2, 4]", "dim_mults = [1, 2, 4, 8, 8, 8]", "diffusion.horizon"),
+            (CPU_TOML, "goal_dim = 64", "goal_dim = 63", "goal_dim"),
+            (CPU_TOML, "kl_balance = 0.2", "kl_balance = 1.5", "lmp.kl_balance"),
+            (PAPER_TOML, "guidance = false", "guidance = true", "planner.guidance"),
+            (CPU_TOML, "image_size = 64 ", "image_size = 72 ", "decoder.kernels/strides"),
+            (CPU_TOML, "kernels = [4, 4, 3]", "kernels = [70, 4, 3]", "perception.kernels[0]"),
+        ];
+        for (base, from, to, key) in cases {
+            assert!(base.contains(from), "config lacks `{from}`");
+            let err = NnConfig::from_toml_str(&base.replace(from, to), "c.toml").unwrap_err().to_string();
+            assert!(err.contains(&format!("`{key}`")), "{to}: {err}");
+        }
+    }
+
+    #[test]
+    fn shape_arithmetic_matches_the_reference() {
+        let p = NnConfig::paper();
+        assert_eq!(p.perception.feature_size(128).unwrap(), 12);
+        assert_eq!(p.decoder.output_size(), 128);
+        let c = NnConfig::cpu();
+        assert_eq!(c.decoder.output_size(), 64);
+    }
+}

@@ -1,0 +1,70 @@
+//! Run-time device choice: `--device cpu | cuda | cuda:N`, all on Burn's libtorch backend.
+//!
+//! Burn 0.22 marks its libtorch constructors deprecated (in favour of CubeCL backends, which
+//! cannot be built offline here); this is the one place that allows it.
+
+use burn::tensor::Device;
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DeviceSpec {
+    Cpu,
+    Cuda(usize),
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("bad device `{0}`: expected `cpu`, `cuda` or `cuda:N`")]
+pub struct DeviceParseError(String);
+
+impl std::str::FromStr for DeviceSpec {
+    type Err = DeviceParseError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let t = s.trim().to_ascii_lowercase();
+        match t.as_str() {
+            "cpu" => Ok(DeviceSpec::Cpu),
+            "cuda" | "gpu" => Ok(DeviceSpec::Cuda(0)),
+            _ => t
+                .strip_prefix("cuda:")
+                .and_then(|n| n.parse().ok())
+                .map(DeviceSpec::Cuda)
+                .ok_or_else(|| DeviceParseError(s.to_string())),
+        }
+    }
+}
+
+impl DeviceSpec {
+    /// The plain (inference) libtorch device.
+    #[allow(deprecated)]
+    pub fn device(&self) -> Device {
+        match self {
+            DeviceSpec::Cpu => Device::libtorch(),
+            DeviceSpec::Cuda(i) => Device::libtorch_cuda(*i),
+        }
+    }
+
+    /// The same device with autodiff, for training.
+    pub fn autodiff(&self) -> Device {
+        self.device().autodiff()
+    }
+}
+
+/// Parses `cpu`, `cuda` or `cuda:N` into a libtorch device (without autodiff).
+pub fn parse_device(s: &str) -> Result<Device, DeviceParseError> {
+    Ok(s.parse::<DeviceSpec>()?.device())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_device_names() {
+        assert_eq!("cpu".parse::<DeviceSpec>().unwrap(), DeviceSpec::Cpu);
+        assert_eq!("CUDA".parse::<DeviceSpec>().unwrap(), DeviceSpec::Cuda(0));
+        assert_eq!("cuda:3".parse::<DeviceSpec>().unwrap(), DeviceSpec::Cuda(3));
+        for bad in ["cuda:", "cuda:x", "tpu", ""] {
+            let err = bad.parse::<DeviceSpec>().unwrap_err().to_string();
+            assert!(err.contains("expected `cpu`"), "{err}");
+        }
+    }
+}

@@ -1,0 +1,253 @@
+//! DTAMP: the unified objective over a batch and the agent-facing encode / plan / act API
+//! (reference §1, §3).
+//!
+//! A batch holds B sequences of H frames s_{t+kΔ} (k = 0..H−1) with the skill a_k of each frame.
+//! Transitions are (s_k, a_k, g_{k+1}) for k = 0..H−2; the last frame's skill is unused.
+//! - Critic: BCE on D(s_k, a_k, g^c_{k+1}) = 1 and D(s_k, a_k, g⁻_{k+1}) = 0, with g⁻ the nearest
+//!   critic code of the other sequences (code) or shuffled codes (D4RL code; ≈ the paper's uniform s⁻).
+//!   Gradients reach Perc_c and Enc_c through g^c and the chosen g⁻ (the argmin has none).
+//! - Actor: BC = mean (π(s_k, g^a_{k+1}) − a_k)²; after the warm-up also −λ̃ mean Q / sg(mean |Q|)
+//!   with Q = min_heads D_sg(sg(Perc_c(s_k)), π, sg(g^c_{k+1})), where D_sg is the critic with every
+//!   parameter detached (the code's per-step deepcopy): the Q term trains only the actor side.
+//! - Diffusion: the planner's ε-loss on g_{0:H−1} = [g^a ; g^c], not detached (trains both encoders
+//!   and CNNs), weight α.
+//! - Reconstruction (rgb): MSE(Dec(g_k), unaugmented frame k) over all H frames, weight 50.
+//! - Total = L_actor + L_critic + α L_diff + w_dec L_dec; one backward, one Adam step.
+
+use crate::nn::actor::Actor;
+use crate::nn::config::{NegativeMode, NnConfig, ObsMode, PlannerConfig};
+use crate::nn::critic::Critic;
+use crate::nn::decoder::ImageDecoder;
+use crate::nn::grads::stop_gradient;
+use crate::nn::mlp::l2_normalize;
+use crate::nn::perception::Obs;
+use crate::nn::planner::Planner;
+use crate::nn::trainer::{LossValues, Trainer, finite_values};
+use anyhow::{Result, bail};
+use burn::prelude::*;
+use burn::tensor::activation::softplus;
+use rand::Rng;
+use rand::seq::SliceRandom;
+
+#[derive(Module, Debug)]
+pub struct Dtamp {
+    pub actor: Actor,
+    pub critic: Critic,
+    /// rgb mode only.
+    pub decoder: Option<ImageDecoder>,
+    pub planner: Planner,
+    #[module(skip)]
+    cfg: NnConfig,
+}
+
+/// One DTAMP training batch.
+#[derive(Debug, Clone)]
+pub struct DtampBatch {
+    /// (B, H, …) frames s_{t+kΔ}, augmented.
+    pub obs: Obs,
+    /// (B, H, 3, S, S) the same frames unaugmented (the reconstruction target); `None` uses `obs`.
+    pub target: Option<Tensor<5>>,
+    /// (B, H, act_dim) the skill a_k (or raw action) at each frame.
+    pub actions: Tensor<3>,
+    /// (B) Δ/Δ_max of each sequence; needed when the U-Net is Δ-conditioned.
+    pub delta: Option<Tensor<1>>,
+}
+
+/// The loss terms of one batch (scalar tensors, still in the graph).
+#[derive(Debug, Clone)]
+pub struct DtampLosses {
+    pub total: Tensor<1>,
+    pub actor: Tensor<1>,
+    pub bc: Tensor<1>,
+    /// −λ̃ mean Q / sg(mean |Q|); `None` during the BC-only warm-up.
+    pub q: Option<Tensor<1>>,
+    pub critic: Tensor<1>,
+    pub diffusion: Tensor<1>,
+    /// `None` in state mode.
+    pub decoder: Option<Tensor<1>>,
+}
+
+impl DtampLosses {
+    /// Named terms, for logging and the finiteness check.
+    pub fn terms(&self) -> Vec<(&'static str, Tensor<1>)> {
+        let mut v = vec![("actor", self.actor.clone()), ("bc", self.bc.clone())];
+        if let Some(q) = &self.q {
+            v.push(("q", q.clone()));
+        }
+        v.push(("critic", self.critic.clone()));
+        v.push(("diffusion", self.diffusion.clone()));
+        if let Some(d) = &self.decoder {
+            v.push(("decoder", d.clone()));
+        }
+        v.push(("total", self.total.clone()));
+        v
+    }
+}
+
+impl Dtamp {
+    pub fn new(cfg: &NnConfig, device: &Device) -> Dtamp {
+        Dtamp {
+            actor: Actor::new(cfg, device),
+            critic: Critic::new(cfg, device),
+            decoder: (cfg.obs == ObsMode::Rgb).then(|| ImageDecoder::new(cfg, device)),
+            planner: Planner::from_config(cfg, device),
+            cfg: cfg.clone(),
+        }
+    }
+
+    pub fn config(&self) -> &NnConfig {
+        &self.cfg
+    }
+
+    /// Milestone vectors g = [g^a ; g^c] (B, T, D) of observations (B, T, …).
+    pub fn encode(&self, obs: &Obs) -> Tensor<3> {
+        let ga = self.actor.encode(self.actor.embed(obs));
+        let gc = self.critic.encode(self.critic.embed(obs));
+        Tensor::cat(vec![ga, gc], 2)
+    }
+
+    /// The actor's output z = π(s, g^a) for frames (B, 1, …) and target milestones (B, D).
+    pub fn act(&self, obs: &Obs, milestone: Tensor<2>) -> Tensor<2> {
+        let d = self.cfg.half_dim();
+        let goal = milestone.narrow(1, 0, d).unsqueeze_dim(1);
+        self.actor.forward(self.actor.embed(obs), goal).squeeze_dim(1)
+    }
+
+    /// One control step's network work: g(s) (B, D) for the milestone-distance test and
+    /// z = π(s, g^a) (B, act_dim), sharing the actor's perception pass.
+    pub fn control(&self, obs: &Obs, milestone: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let d = self.cfg.half_dim();
+        let ea = self.actor.embed(obs);
+        let ga = self.actor.encode(ea.clone());
+        let gc = self.critic.encode(self.critic.embed(obs));
+        let z = self.actor.forward(ea, milestone.narrow(1, 0, d).unsqueeze_dim(1));
+        (Tensor::cat(vec![ga, gc], 2).squeeze_dim(1), z.squeeze_dim(1))
+    }
+
+    /// Milestones g_1..g_{H−1} (B, H−1, D) from g_0 to g_goal (each (B, D)); the last row is g_goal.
+    /// Each half of the sample is L2-renormalised. Use a `valid()` model for speed.
+    pub fn plan(&self, g0: Tensor<2>, g_goal: Tensor<2>, opts: &PlannerConfig, rng: &mut impl Rng) -> Result<Tensor<3>> {
+        let x = self.planner.sample(g0, g_goal, opts, rng)?;
+        let [_, h, _] = x.dims();
+        Ok(normalize_halves(x.narrow(1, 1, h - 1), self.cfg.half_dim()))
+    }
+
+    /// Decoded images (N, 3, S, S) of milestones (N, D); `None` in state mode.
+    pub fn decode(&self, g: Tensor<2>) -> Option<Tensor<4>> {
+        self.decoder.as_ref().map(|d| d.forward(g))
+    }
+
+    /// The loss terms of one batch at update number `update` (for the BC-only warm-up).
+    pub fn losses(&self, batch: &DtampBatch, update: usize, rng: &mut impl Rng) -> Result<DtampLosses> {
+        let c = &self.cfg;
+        let [b, h] = batch.obs.batch_time();
+        if h != c.diffusion.horizon {
+            bail!("DTAMP batch has {h} frames per sequence; diffusion.horizon = {}", c.diffusion.horizon);
+        }
+        if b < 2 {
+            bail!("DTAMP batch needs ≥ 2 sequences (negatives come from other sequences), got {b}");
+        }
+        let [_, _, a] = batch.actions.dims();
+        if a != c.actor.act_dim {
+            bail!("DTAMP batch actions have {a} dims; actor.act_dim = {}", c.actor.act_dim);
+        }
+        let k = h - 1;
+        let emb_a = self.actor.embed(&batch.obs);
+        let emb_c = self.critic.embed(&batch.obs);
+        let ga = self.actor.encode(emb_a.clone());
+        let gc = self.critic.encode(emb_c.clone());
+        let s_a = emb_a.narrow(1, 0, k);
+        let s_c = emb_c.narrow(1, 0, k);
+        let act = batch.actions.clone().narrow(1, 0, k);
+        let goal_a = ga.clone().narrow(1, 1, k);
+        let goal_c = gc.clone().narrow(1, 1, k);
+
+        let neg = negatives(&gc, c.dtamp.negatives, rng).narrow(1, 1, k);
+        let q_pos = self.critic.forward(s_c.clone(), act.clone(), goal_c.clone());
+        let q_neg = self.critic.forward(s_c.clone(), act.clone(), neg);
+        let critic = softplus(q_pos.neg(), 1.0).mean() + softplus(q_neg, 1.0).mean();
+
+        let pi = self.actor.forward(s_a, goal_a);
+        let bc = (pi.clone() - act).powi_scalar(2).mean();
+        let q = (update >= c.dtamp.warmup_updates).then(|| {
+            let frozen = stop_gradient(&self.critic);
+            let qv = frozen.min_q(s_c.detach(), pi, goal_c.detach());
+            let scale = qv.clone().abs().mean().detach().clamp_min(1e-8);
+            (qv.mean() / scale).mul_scalar(-c.dtamp.rl_coeff)
+        });
+        let actor = match &q {
+            Some(q) => bc.clone() + q.clone(),
+            None => bc.clone(),
+        };
+
+        let g = Tensor::cat(vec![ga, gc], 2);
+        let diffusion = self.planner.loss(g.clone(), batch.delta.clone(), rng)?;
+
+        let decoder = match (&self.decoder, &batch.obs) {
+            (Some(dec), Obs::Rgb(obs)) => {
+                let target = batch.target.clone().unwrap_or_else(|| obs.clone());
+                let [_, _, ch, sh, sw] = target.dims();
+                let rec = dec.forward(g.reshape([b * h, c.goal_dim]));
+                Some((rec - target.reshape([b * h, ch, sh, sw])).powi_scalar(2).mean())
+            }
+            _ => None,
+        };
+
+        let mut total = actor.clone() + critic.clone() + diffusion.clone().mul_scalar(c.dtamp.diffusion_coeff);
+        if let Some(d) = &decoder {
+            total = total + d.clone().mul_scalar(c.dtamp.decoder_coeff);
+        }
+        Ok(DtampLosses { total, actor, bc, q, critic, diffusion, decoder })
+    }
+}
+
+/// Each d-sized half of the last dimension L2-normalised.
+pub fn normalize_halves(x: Tensor<3>, d: usize) -> Tensor<3> {
+    let a = l2_normalize(x.clone().narrow(2, 0, d));
+    let c = l2_normalize(x.narrow(2, d, d));
+    Tensor::cat(vec![a, c], 2)
+}
+
+/// Negative critic codes g⁻ (B, H, d) for the codes g^c (B, H, d).
+pub fn negatives(gc: &Tensor<3>, mode: NegativeMode, rng: &mut impl Rng) -> Tensor<3> {
+    let [b, h, d] = gc.dims();
+    let device = gc.device();
+    match mode {
+        NegativeMode::Nearest => {
+            let flat = gc.clone().reshape([b * h, d]);
+            let x = flat.clone().detach();
+            let sq = x.clone().powi_scalar(2).sum_dim(1);
+            let dist = sq.clone() + sq.transpose() - x.clone().matmul(x.transpose()).mul_scalar(2.0);
+            let same: Vec<f32> =
+                (0..b * h).flat_map(|i| (0..b * h).map(move |j| if i / h == j / h { 1e9 } else { 0.0 })).collect();
+            let dist = dist + Tensor::from_data(TensorData::new(same, [b * h, b * h]), &device);
+            let idx = dist.argmin(1).reshape([b * h]);
+            flat.select(0, idx).reshape([b, h, d])
+        }
+        NegativeMode::Shuffled => {
+            let rolled: Vec<i64> = (0..b).map(|i| ((i + 1) % b) as i64).collect();
+            let mut perm: Vec<i64> = (0..h as i64).collect();
+            perm.shuffle(rng);
+            let rolled = Tensor::<1, Int>::from_data(TensorData::new(rolled, [b]), &device);
+            let perm = Tensor::<1, Int>::from_data(TensorData::new(perm, [h]), &device);
+            gc.clone().select(0, rolled).select(1, perm)
+        }
+    }
+}
+
+/// The DTAMP trainer: one Adam over all parameters with `dtamp.lr`, `dtamp.adam_eps`, `dtamp.grad_clip`.
+pub fn dtamp_trainer(model: Dtamp) -> Trainer<Dtamp> {
+    let t = &model.config().dtamp;
+    let (lr, eps, clip) = (t.lr, t.adam_eps, t.grad_clip);
+    Trainer::new(model, lr, eps, clip)
+}
+
+impl Trainer<Dtamp> {
+    /// One DTAMP update on `batch`; errors (before touching the weights) if a loss is not finite.
+    pub fn step(&mut self, batch: &DtampBatch, rng: &mut impl Rng) -> Result<LossValues> {
+        let losses = self.model.losses(batch, self.updates, rng)?;
+        let values = finite_values(&losses.terms())?;
+        self.apply(losses.total);
+        Ok(values)
+    }
+}

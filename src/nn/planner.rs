@@ -1,0 +1,122 @@
+//! The latent diffusion milestone planner (reference §2.7, paper §3.3–3.4): ε_θ (the temporal
+//! U-Net) plus the noise schedule, conditioned on g_0 and g_goal by inpainting rows 0 and H−1.
+//!
+//! - Training: n ~ U{0..N−1}, ε ~ N(0, I) with ε rows 0, H−1 zeroed, x_n = √ᾱ_n g + √(1−ᾱ_n) ε,
+//!   rows 0 and H−1 of x_n overwritten by the clean g, ε̂ rows 0, H−1 zeroed, loss = mean (ε̂ − ε)²
+//!   over B·H·C (the zeroed rows count in the denominator, as in the code). With a Δ-conditioned
+//!   U-Net the condition Δ/Δ_max is dropped (∅) with probability `unet.condition_dropout`.
+//! - Sampling: a [`Scheduler`](crate::nn::diffusion::Scheduler) from the config (DDPM, DDIM-k or
+//!   the paper's eq. 10), with optional minimum-temporal-distance guidance (paper eq. 13):
+//!   ε̂ = ε_θ(x, ∅, n) + β [ε_θ(x, Δ_target, n) − ε_θ(x, ∅, n)], both passes in one batch.
+
+use crate::nn::config::{NnConfig, PlannerConfig, UnetConfig};
+use crate::nn::diffusion::{Inpaint, NoiseSchedule, sample, scheduler_for};
+use crate::nn::rng::{bernoulli_column, gaussian_like};
+use crate::nn::unet::{DeltaCondition, TemporalUnet};
+use anyhow::{Result, bail};
+use burn::prelude::*;
+use rand::Rng;
+
+#[derive(Module, Debug)]
+pub struct Planner {
+    pub unet: TemporalUnet,
+    #[module(skip)]
+    schedule: NoiseSchedule,
+    horizon: usize,
+    condition_dropout: f64,
+}
+
+impl Planner {
+    /// A planner over sequences of `horizon` latents of size `transition_dim`, with N = `steps`.
+    pub fn new(
+        unet: &UnetConfig,
+        transition_dim: usize,
+        horizon: usize,
+        steps: usize,
+        cosine_s: f64,
+        device: &Device,
+    ) -> Planner {
+        Planner {
+            unet: TemporalUnet::new(unet, transition_dim, device),
+            schedule: NoiseSchedule::cosine(steps, cosine_s),
+            horizon,
+            condition_dropout: unet.condition_dropout,
+        }
+    }
+
+    /// The planner over D-dimensional milestones described by `nn`.
+    pub fn from_config(nn: &NnConfig, device: &Device) -> Planner {
+        let d = &nn.diffusion;
+        Planner::new(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, device)
+    }
+
+    pub fn schedule(&self) -> &NoiseSchedule {
+        &self.schedule
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// ε-prediction loss on clean sequences g (B, H, C) with endpoints inpainted. `delta` (B) is
+    /// Δ/Δ_max of each sequence; required iff the U-Net is Δ-conditioned.
+    pub fn loss(&self, g: Tensor<3>, delta: Option<Tensor<1>>, rng: &mut impl Rng) -> Result<Tensor<1>> {
+        let [b, h, c] = g.dims();
+        if h != self.horizon {
+            bail!("diffusion loss: sequences have {h} rows but diffusion.horizon = {}", self.horizon);
+        }
+        let device = g.device();
+        let steps: Vec<usize> = (0..b).map(|_| rng.random_range(0..self.schedule.len())).collect();
+        let inpaint = endpoints_of(&g);
+        let free = inpaint.free_mask(h, &device);
+        let eps = gaussian_like([b, h, c], &device, rng) * free.clone();
+        let x = inpaint.apply(self.schedule.q_sample(g, eps.clone(), &steps));
+        let cond = match (self.unet.is_delta_conditioned(), delta) {
+            (true, Some(value)) => Some(DeltaCondition {
+                value: value.unsqueeze_dim(1),
+                keep: bernoulli_column(b, 1.0 - self.condition_dropout, &device, rng),
+            }),
+            (true, None) => bail!("diffusion loss: unet.delta_condition = true needs Δ/Δ_max for every sequence"),
+            (false, _) => None,
+        };
+        let n = Tensor::<1>::from_data(TensorData::new(steps.iter().map(|&k| k as f32).collect(), [b]), &device);
+        let eps_hat = self.unet.forward(x, n, cond.as_ref()) * free;
+        Ok((eps_hat - eps).powi_scalar(2).mean())
+    }
+
+    /// Samples (B, H, C) sequences with rows 0 and H−1 fixed to g_0 and g_goal (B, C).
+    /// Call it on a `valid()` (no-autodiff) module for speed.
+    pub fn sample(&self, g0: Tensor<2>, g_goal: Tensor<2>, opts: &PlannerConfig, rng: &mut impl Rng) -> Result<Tensor<3>> {
+        let [b, c] = g0.dims();
+        let device = g0.device();
+        if opts.guidance && !self.unet.is_delta_conditioned() {
+            bail!("planner.guidance needs a U-Net trained with unet.delta_condition = true");
+        }
+        let scheduler = scheduler_for(&self.schedule, opts.sampler, opts);
+        let inpaint = Inpaint::endpoints(g0, g_goal, self.horizon);
+        let guided = opts.guidance.then(|| {
+            let keep: Vec<f32> = (0..2 * b).map(|i| if i < b { 0.0 } else { 1.0 }).collect();
+            DeltaCondition {
+                value: Tensor::full([2 * b, 1], opts.delta_target as f32, &device),
+                keep: Tensor::from_data(TensorData::new(keep, [2 * b, 1]), &device),
+            }
+        });
+        let beta = opts.guidance_beta;
+        let eps_fn = |x: Tensor<3>, n: usize| match &guided {
+            None => self.unet.forward(x, Tensor::full([b], n as f32, &device), None),
+            Some(cond) => {
+                let both = self.unet.forward(Tensor::cat(vec![x.clone(), x], 0), Tensor::full([2 * b], n as f32, &device), Some(cond));
+                let uncond = both.clone().narrow(0, 0, b);
+                let conditioned = both.narrow(0, b, b);
+                uncond.clone() + (conditioned - uncond).mul_scalar(beta)
+            }
+        };
+        Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, rng))
+    }
+}
+
+/// Inpainting of rows 0 and H−1 with the rows of `g` itself.
+fn endpoints_of(g: &Tensor<3>) -> Inpaint {
+    let [_, h, _] = g.dims();
+    Inpaint::endpoints(g.clone().narrow(1, 0, 1).squeeze_dim(1), g.clone().narrow(1, h - 1, 1).squeeze_dim(1), h)
+}
