@@ -48,6 +48,17 @@ impl DeviceSpec {
     }
 }
 
+/// Sets libtorch's intra-op CPU thread pool size (process-wide). On a shared or small machine
+/// one thread avoids OpenMP oversubscription stalls.
+pub fn set_cpu_threads(n: usize) {
+    tch::set_num_threads(n.max(1) as i32);
+}
+
+/// libtorch's current intra-op CPU thread count.
+pub fn cpu_threads() -> usize {
+    tch::get_num_threads().max(1) as usize
+}
+
 /// Parses `cpu`, `cuda` or `cuda:N` into a libtorch device (without autodiff).
 pub fn parse_device(s: &str) -> Result<Device, DeviceParseError> {
     Ok(s.parse::<DeviceSpec>()?.device())

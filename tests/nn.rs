@@ -1,0 +1,509 @@
+//! Integration tests of the neural modules (tiny configs; libtorch CPU).
+
+use burn::module::Module;
+use burn::prelude::*;
+use dtamp::nn::config::{NnConfig, ObsMode, PlannerConfig, SamplerKind, UnetConfig};
+use dtamp::nn::device::DeviceSpec;
+use dtamp::nn::dml::Dml;
+use dtamp::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer, negatives};
+use dtamp::nn::grads::grad_sq_norm;
+use dtamp::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
+use dtamp::nn::perception::{Obs, Perception, spatial_softmax};
+use dtamp::nn::planner::Planner;
+use dtamp::nn::rng::gaussian_like;
+use dtamp::nn::trainer::Trainer;
+use dtamp::nn::unet::TemporalUnet;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// One libtorch thread per test process: the tests run two at a time on two cores, and OpenMP
+/// pools that oversubscribe the cores stall badly.
+fn cpu() -> Device {
+    static THREADS: std::sync::Once = std::sync::Once::new();
+    THREADS.call_once(|| dtamp::nn::device::set_cpu_threads(1));
+    DeviceSpec::Cpu.device()
+}
+
+fn train_device() -> Device {
+    cpu().autodiff()
+}
+
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().to_vec::<f32>().expect("f32 tensor")
+}
+
+/// Random observations/actions of a DTAMP batch for `cfg` (images or states in [−1, 1]).
+fn dtamp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> DtampBatch {
+    let (b, h, a) = (cfg.dtamp.batch_size, cfg.diffusion.horizon, cfg.actor.act_dim);
+    let obs = match cfg.obs {
+        ObsMode::Rgb => Obs::Rgb(gaussian_like([b, h, 3, cfg.image_size, cfg.image_size], device, r).clamp(-1.0, 1.0)),
+        ObsMode::State => Obs::State(gaussian_like([b, h, cfg.state_dim], device, r).clamp(-1.0, 1.0)),
+    };
+    let delta: Vec<f32> = (0..b).map(|_| r.random_range(0.5..=1.0)).collect();
+    DtampBatch {
+        obs,
+        target: None,
+        actions: gaussian_like([b, h, a], device, r).tanh(),
+        delta: Some(Tensor::from_data(TensorData::new(delta, [b]), device)),
+    }
+}
+
+#[test]
+fn parameter_counts_match_the_reference_at_paper_size() {
+    let cfg = NnConfig::paper();
+    let device = cpu();
+    let dtamp = Dtamp::new(&cfg, &device);
+    let lmp = Lmp::new(&cfg, &device);
+    let counts = [
+        ("perception (Hs 512)", dtamp.actor.perception.num_params(), 421_056),
+        ("goal encoder", dtamp.actor.encoder.num_params(), 295_968),
+        ("actor", dtamp.actor.num_params(), 1_023_216),
+        ("critics (4 heads)", dtamp.critic.num_params(), 1_943_780),
+        ("decoder", dtamp.decoder.as_ref().unwrap().num_params(), 3_640_755),
+        ("U-Net", dtamp.planner.num_params(), 63_129_664),
+        ("LMP recognition", lmp.recognition.num_params(), 4_203_744),
+        ("LMP proposal", lmp.proposal.num_params(), 421_888),
+        ("LMP decoder", lmp.decoder.num_params(), 38_622_069),
+    ];
+    for (name, got, want) in counts {
+        assert_eq!(got, want, "{name}");
+    }
+}
+
+#[test]
+fn state_mode_has_identity_perception_and_no_decoder() {
+    let mut cfg = NnConfig::paper();
+    cfg.obs = ObsMode::State;
+    cfg.validate().unwrap();
+    let device = cpu();
+    let d = Dtamp::new(&cfg, &device);
+    assert!(d.decoder.is_none());
+    assert_eq!(d.actor.perception.num_params(), 0);
+    // Encoder 39 → 512 → 512 → 32.
+    assert_eq!(d.actor.encoder.num_params(), 39 * 512 + 512 + 512 * 512 + 512 + 512 * 32 + 32);
+    let x = gaussian_like([2, 3, 39], &device, &mut rng(0));
+    assert_eq!(to_vec(d.actor.embed(&Obs::State(x.clone()))), to_vec(x));
+}
+
+#[test]
+fn spatial_softmax_returns_row_then_column_of_each_channel() {
+    let device = cpu();
+    // Channel 0 peaks at (row 0, col 2), channel 1 at (row 2, col 1) of a 3×3 map.
+    let mut f = vec![0f32; 2 * 9];
+    f[2] = 50.0;
+    f[9 + 2 * 3 + 1] = 50.0;
+    let out = to_vec(spatial_softmax(Tensor::from_data(TensorData::new(f, [1, 2, 3, 3]), &device)));
+    let want = [-1.0, 1.0, 1.0, 0.0];
+    for (o, w) in out.iter().zip(want) {
+        assert!((o - w).abs() < 1e-4, "{out:?} vs {want:?}");
+    }
+}
+
+#[test]
+fn perception_output_is_unit_norm() {
+    let cfg = NnConfig::tiny();
+    let device = cpu();
+    let p = Perception::new(&cfg, 16, &device);
+    let x = gaussian_like([2, 3, 3, 16, 16], &device, &mut rng(1)).clamp(-1.0, 1.0);
+    let e = p.forward(&Obs::Rgb(x));
+    assert_eq!(e.dims(), [2, 3, cfg.perception.out_dim]);
+    for n in to_vec(e.powi_scalar(2).sum_dim(2)) {
+        assert!((n - 1.0).abs() < 1e-5, "{n}");
+    }
+}
+
+#[test]
+fn nearest_negatives_come_from_other_sequences() {
+    let device = cpu();
+    let mut r = rng(2);
+    let (b, h, d) = (3, 4, 2);
+    let g = gaussian_like([b, h, d], &device, &mut r);
+    let neg = to_vec(negatives(&g, dtamp::nn::config::NegativeMode::Nearest, &mut r));
+    let g = to_vec(g);
+    for i in 0..b * h {
+        let best = (0..b * h)
+            .filter(|j| j / h != i / h)
+            .min_by(|&j, &k| {
+                let dj: f32 = (0..d).map(|c| (g[i * d + c] - g[j * d + c]).powi(2)).sum();
+                let dk: f32 = (0..d).map(|c| (g[i * d + c] - g[k * d + c]).powi(2)).sum();
+                dj.partial_cmp(&dk).unwrap()
+            })
+            .unwrap();
+        assert_eq!(&neg[i * d..i * d + d], &g[best * d..best * d + d], "code {i}");
+    }
+}
+
+/// Squared gradient norms of the named parameter groups for one loss term.
+fn group_norms(model: &Dtamp, loss: Tensor<1>) -> Vec<(&'static str, f64)> {
+    let grads = loss.backward();
+    vec![
+        ("actor.perception", grad_sq_norm(&model.actor.perception, &grads)),
+        ("actor.encoder", grad_sq_norm(&model.actor.encoder, &grads)),
+        ("actor.head", grad_sq_norm(&model.actor.head, &grads)),
+        ("critic.perception", grad_sq_norm(&model.critic.perception, &grads)),
+        ("critic.encoder", grad_sq_norm(&model.critic.encoder, &grads)),
+        ("critic.heads", grad_sq_norm(&model.critic.heads, &grads)),
+        ("planner", grad_sq_norm(&model.planner, &grads)),
+        ("decoder", grad_sq_norm(&model.decoder, &grads)),
+    ]
+}
+
+#[test]
+fn gradients_reach_exactly_the_reference_destinations() {
+    let cfg = NnConfig::tiny();
+    assert_eq!(cfg.dtamp.warmup_updates, 0, "the Q term must be active");
+    let device = train_device();
+    let model = Dtamp::new(&cfg, &device);
+    let batch = dtamp_batch(&cfg, &device, &mut rng(3));
+    let term = |name: &str| {
+        let l = model.losses(&batch, 0, &mut rng(4)).unwrap();
+        match name {
+            "bc" => l.bc,
+            "q" => l.q.expect("Q term after warm-up"),
+            "critic" => l.critic,
+            "diffusion" => l.diffusion,
+            "decoder" => l.decoder.expect("rgb mode"),
+            _ => unreachable!(),
+        }
+    };
+    let all = [
+        "actor.perception",
+        "actor.encoder",
+        "actor.head",
+        "critic.perception",
+        "critic.encoder",
+        "critic.heads",
+        "planner",
+        "decoder",
+    ];
+    let expect: [(&str, &[&str]); 5] = [
+        ("bc", &["actor.perception", "actor.encoder", "actor.head"]),
+        ("q", &["actor.perception", "actor.encoder", "actor.head"]),
+        ("critic", &["critic.perception", "critic.encoder", "critic.heads"]),
+        ("diffusion", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "planner"]),
+        ("decoder", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "decoder"]),
+    ];
+    for (loss, reached) in expect {
+        let norms = group_norms(&model, term(loss));
+        for (group, n) in norms {
+            assert!(all.contains(&group));
+            if reached.contains(&group) {
+                assert!(n > 0.0, "{loss} must reach {group}");
+            } else {
+                assert_eq!(n, 0.0, "{loss} must not reach {group}");
+            }
+        }
+    }
+}
+
+#[test]
+fn dml_probabilities_over_the_bins_sum_to_one() {
+    let device = cpu();
+    let mut r = rng(5);
+    for num_classes in [10usize, 256] {
+        let (b, t, a, k) = (2, 3, 6, 5);
+        let dml = Dml {
+            means: gaussian_like([b, t, a, k], &device, &mut r).mul_scalar(0.7),
+            log_scales: gaussian_like([b, t, a, k], &device, &mut r).mul_scalar(0.8).sub_scalar(2.0),
+            logits: gaussian_like([b, t, a, k], &device, &mut r),
+        };
+        let mut total = vec![0f64; b * t * a];
+        for j in 0..num_classes {
+            let y = -1.0 + 2.0 * j as f32 / (num_classes - 1) as f32;
+            let lp = dml.log_prob(Tensor::full([b, t, a], y, &device), num_classes, -7.0);
+            for (acc, v) in total.iter_mut().zip(to_vec(lp)) {
+                *acc += (v as f64).exp();
+            }
+        }
+        for s in total {
+            assert!((s - 1.0).abs() < 2e-3, "{num_classes} bins: Σ p = {s}");
+        }
+    }
+}
+
+#[test]
+fn inpainted_endpoints_stay_exact_through_sampling() {
+    let cfg = NnConfig::tiny();
+    let device = cpu();
+    let planner = Planner::from_config(&cfg, &device);
+    let mut r = rng(6);
+    let g0 = gaussian_like([3, cfg.goal_dim], &device, &mut r);
+    let g1 = gaussian_like([3, cfg.goal_dim], &device, &mut r);
+    for sampler in [SamplerKind::Ddpm, SamplerKind::Ddim, SamplerKind::PaperEq10] {
+        for guidance in [false, true] {
+            let opts = PlannerConfig { sampler, guidance, ddim_eta: 0.5, ..cfg.planner.clone() };
+            let x = planner.sample(g0.clone(), g1.clone(), &opts, &mut r).unwrap();
+            let h = cfg.diffusion.horizon;
+            assert_eq!(x.dims(), [3, h, cfg.goal_dim]);
+            assert_eq!(to_vec(x.clone().narrow(1, 0, 1)), to_vec(g0.clone()), "{sampler:?} row 0");
+            assert_eq!(to_vec(x.narrow(1, h - 1, 1)), to_vec(g1.clone()), "{sampler:?} row H−1");
+        }
+    }
+}
+
+#[test]
+fn guidance_needs_a_delta_conditioned_unet() {
+    let mut cfg = NnConfig::tiny();
+    cfg.unet.delta_condition = false;
+    let device = cpu();
+    let planner = Planner::from_config(&cfg, &device);
+    let g = Tensor::zeros([1, cfg.goal_dim], &device);
+    let opts = PlannerConfig { guidance: true, ..cfg.planner.clone() };
+    let err = planner.sample(g.clone(), g, &opts, &mut rng(0)).unwrap_err().to_string();
+    assert!(err.contains("delta_condition"), "{err}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// A planner trained on a synthetic family of 2-D paths.
+
+const H: usize = 8;
+const H_MAX: f32 = 0.8;
+
+/// Path from (−1, y0) to (1, y1) bulging by h·sin(πu); longer paths (larger h) have larger Δ.
+fn path(y0: f32, y1: f32, h: f32) -> Vec<[f32; 2]> {
+    (0..H)
+        .map(|k| {
+            let u = k as f32 / (H - 1) as f32;
+            [-1.0 + 2.0 * u, y0 + (y1 - y0) * u + h * (std::f32::consts::PI * u).sin()]
+        })
+        .collect()
+}
+
+fn delta_of(h: f32) -> f32 {
+    0.5 + 0.5 * h / H_MAX
+}
+
+/// (B, H, 2) sequences and their Δ/Δ_max.
+fn path_batch(b: usize, device: &Device, r: &mut ChaCha8Rng) -> (Tensor<3>, Tensor<1>) {
+    let mut xs = Vec::with_capacity(b * H * 2);
+    let mut ds = Vec::with_capacity(b);
+    for _ in 0..b {
+        let (y0, y1, h) = (r.random_range(-0.3..0.3), r.random_range(-0.3..0.3), r.random_range(0.0..H_MAX));
+        xs.extend(path(y0, y1, h).into_iter().flatten());
+        ds.push(delta_of(h));
+    }
+    (Tensor::from_data(TensorData::new(xs, [b, H, 2]), device), Tensor::from_data(TensorData::new(ds, [b]), device))
+}
+
+/// (RMS distance to the nearest family member with the same endpoints, mean path length).
+fn path_stats(x: Tensor<3>) -> (f32, f32) {
+    let [b, h, _] = x.dims();
+    let v = to_vec(x);
+    let (mut err, mut len) = (0f32, 0f32);
+    for i in 0..b {
+        let p: Vec<[f32; 2]> = (0..h).map(|k| [v[(i * h + k) * 2], v[(i * h + k) * 2 + 1]]).collect();
+        let (y0, y1) = (p[0][1], p[h - 1][1]);
+        let base = path(y0, y1, 0.0);
+        let (mut num, mut den) = (0f32, 0f32);
+        for k in 0..h {
+            let s = (std::f32::consts::PI * k as f32 / (h - 1) as f32).sin();
+            num += (p[k][1] - base[k][1]) * s;
+            den += s * s;
+        }
+        let best = path(y0, y1, (num / den).clamp(0.0, H_MAX));
+        err += (1..h - 1).map(|k| (p[k][0] - best[k][0]).powi(2) + (p[k][1] - best[k][1]).powi(2)).sum::<f32>()
+            / (h - 2) as f32;
+        len += p.windows(2).map(|w| ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt()).sum::<f32>();
+    }
+    ((err / b as f32).sqrt(), len / b as f32)
+}
+
+#[test]
+fn planner_learns_paths_and_guidance_shortens_them() {
+    let unet = UnetConfig {
+        dim: 32,
+        dim_mults: vec![1, 2],
+        kernel: 5,
+        groups: 8,
+        delta_condition: true,
+        condition_dropout: 0.2,
+    };
+    let device = train_device();
+    let mut r = rng(7);
+    let mut trainer = Trainer::new(Planner::new(&unet, 2, H, 50, 0.008, &device), 2e-3, 1e-8, 0.0);
+    for _ in 0..300 {
+        let (x, d) = path_batch(64, &device, &mut r);
+        let loss = trainer.model.loss(x, Some(d), &mut r).unwrap();
+        trainer.apply(loss);
+    }
+    let planner = trainer.model.valid();
+    let eval = cpu();
+    let (x, _) = path_batch(128, &eval, &mut rng(8));
+    let g0 = x.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
+    let g1 = x.narrow(1, H - 1, 1).squeeze_dim::<2>(1);
+    // x̂_0 clipping: with the cosine schedule's β_{N−1} = 0.999 the first reverse step multiplies
+    // errors of ε̂ by 1/√α_{N−1} ≈ 32, which a briefly trained ε_θ does not survive unclipped.
+    let base = PlannerConfig {
+        sampler: SamplerKind::Ddpm,
+        noise_scale: 0.5,
+        ddim_steps: 10,
+        ddim_eta: 0.0,
+        clip_x0: 1.6,
+        guidance: false,
+        guidance_beta: 0.5,
+        delta_target: 0.5,
+    };
+    let stats = |opts: &PlannerConfig| path_stats(planner.sample(g0.clone(), g1.clone(), opts, &mut rng(9)).unwrap());
+    let (ddpm_err, ddpm_len) = stats(&base);
+    let (ddim_err, ddim_len) = stats(&PlannerConfig { sampler: SamplerKind::Ddim, ..base.clone() });
+    let (short_err, short_len) = stats(&PlannerConfig { guidance: true, ..base.clone() });
+    let (_, long_len) = stats(&PlannerConfig { guidance: true, guidance_beta: 1.0, delta_target: 1.0, ..base.clone() });
+    eprintln!(
+        "DDPM err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
+         guided Δ=0.5: err {short_err:.3} len {short_len:.3}; guided Δ=1: len {long_len:.3}"
+    );
+    // Straight paths have length ≈ 2.0; the family spans ≈ 2.0 … 2.9. An untrained ε_θ gives errors ≫ 1.
+    assert!(ddpm_err < 0.05, "DDPM samples are {ddpm_err} away from the data");
+    assert!(ddim_err < 0.05, "DDIM-10 samples are {ddim_err} away from the data");
+    assert!(short_err < 0.05, "guided samples are {short_err} away from the data");
+    assert!(short_len < ddpm_len - 0.05, "guidance toward small Δ: {short_len} vs unguided {ddpm_len}");
+    assert!(long_len > ddpm_len + 0.05, "guidance toward large Δ: {long_len} vs unguided {ddpm_len}");
+}
+
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn save_then_load_gives_bit_identical_outputs() {
+    let cfg = NnConfig::tiny();
+    let device = cpu();
+    let dir = std::env::temp_dir().join(format!("dtamp-nn-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let obs = Obs::Rgb(gaussian_like([2, 1, 3, 16, 16], &device, &mut rng(10)).clamp(-1.0, 1.0));
+    let run = |m: &Dtamp| {
+        let g = m.encode(&obs).squeeze_dim::<2>(1);
+        let g0 = g.clone().narrow(0, 0, 1);
+        let g1 = g.clone().narrow(0, 1, 1);
+        let plan = m.plan(g0, g1, &cfg.planner, &mut rng(11)).unwrap();
+        let z = m.act(&obs.narrow_time(0, 1), g.clone());
+        [to_vec(g), to_vec(plan), to_vec(z)].concat()
+    };
+    let a = Dtamp::new(&cfg, &device);
+    let before = run(&a);
+    a.clone().save_file(dir.join("dtamp.bpk")).unwrap();
+    let fresh = Dtamp::new(&cfg, &device);
+    assert_ne!(run(&fresh), before, "a fresh model must differ, or the test cannot fail");
+    let loaded = fresh.load_file(dir.join("dtamp.bpk"));
+    assert_eq!(run(&loaded), before);
+
+    let lmp = Lmp::new(&cfg, &device);
+    let acts = gaussian_like([2, 4, 7], &device, &mut rng(12)).tanh();
+    let frames = Obs::Rgb(gaussian_like([2, 4, 3, 16, 16], &device, &mut rng(13)).clamp(-1.0, 1.0));
+    let run_lmp = |m: &Lmp| {
+        let z = m.skill_mean(&frames, acts.clone());
+        let (a, _) = m.decoder.step(&frames.narrow_time(0, 1), z.clone(), None);
+        [to_vec(z), to_vec(a)].concat()
+    };
+    let before = run_lmp(&lmp);
+    lmp.clone().save_file(dir.join("lmp.bpk")).unwrap();
+    let loaded = Lmp::new(&cfg, &device).load_file(dir.join("lmp.bpk"));
+    assert_eq!(run_lmp(&loaded), before);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn dtamp_loss_falls_in_state_mode() {
+    let mut cfg = NnConfig::tiny();
+    cfg.obs = ObsMode::State;
+    cfg.dtamp.negatives = dtamp::nn::config::NegativeMode::Shuffled; // as the D4RL code
+    cfg.validate().unwrap();
+    let device = train_device();
+    let batch = dtamp_batch(&cfg, &device, &mut rng(14));
+    let mut trainer = dtamp_trainer(Dtamp::new(&cfg, &device));
+    let mut r = rng(15);
+    let values: Vec<_> = (0..60).map(|_| trainer.step(&batch, &mut r).unwrap()).collect();
+    let series = |k: &str| values.iter().map(|v| v.get(k).unwrap()).collect::<Vec<f64>>();
+    for (term, factor) in [("total", 0.8), ("bc", 0.5), ("critic", 0.92)] {
+        let s = series(term);
+        let (first, last) = (mean(&s[..3]), mean(&s[57..]));
+        eprintln!("{term}: {first:.4} → {last:.4}");
+        assert!(last < factor * first, "DTAMP `{term}` loss {first:.4} → {last:.4}");
+    }
+    assert_eq!(trainer.updates, 60);
+}
+
+#[test]
+fn dtamp_rgb_update_runs_and_nan_names_the_term() {
+    let cfg = NnConfig::tiny();
+    let device = train_device();
+    let mut batch = dtamp_batch(&cfg, &device, &mut rng(16));
+    let mut trainer = dtamp_trainer(Dtamp::new(&cfg, &device));
+    let v = trainer.step(&batch, &mut rng(17)).unwrap();
+    for term in ["actor", "bc", "q", "critic", "diffusion", "decoder", "total"] {
+        assert!(v.get(term).is_some_and(f64::is_finite), "{term} in {v}");
+    }
+    batch.actions = batch.actions.clone().mul_scalar(f32::NAN);
+    let err = trainer.step(&batch, &mut rng(18)).unwrap_err().to_string();
+    assert!(err.contains("loss term `actor`"), "{err}");
+    assert_eq!(trainer.updates, 1, "a NaN update must not be applied");
+}
+
+fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
+    let (b, t, s) = (cfg.lmp.batch_size, cfg.lmp.window, cfg.image_size);
+    let frames = gaussian_like([b, t + 1, 3, s, s], device, r).clamp(-1.0, 1.0);
+    let mut actions = to_vec(gaussian_like([b, t, cfg.lmp.action_dim], device, r).mul_scalar(0.5).clamp(-1.0, 1.0));
+    for (i, a) in actions.iter_mut().enumerate() {
+        if i % cfg.lmp.action_dim == cfg.lmp.action_dim - 1 {
+            *a = if *a > 0.0 { 1.0 } else { -1.0 };
+        }
+    }
+    LmpBatch {
+        obs: Obs::Rgb(frames.clone().narrow(1, 0, t)),
+        actions: Tensor::from_data(TensorData::new(actions, [b, t, cfg.lmp.action_dim]), device),
+        goal: Obs::Rgb(frames.narrow(1, t, 1)),
+    }
+}
+
+#[test]
+fn lmp_loss_falls() {
+    let cfg = NnConfig::tiny();
+    let device = train_device();
+    let batch = lmp_batch(&cfg, &device, &mut rng(19));
+    let mut trainer = lmp_trainer(Lmp::new(&cfg, &device), 1e-8);
+    let mut r = rng(20);
+    let values: Vec<_> = (0..60).map(|_| trainer.step(&batch, &mut r).unwrap()).collect();
+    for term in ["total", "nll"] {
+        let s: Vec<f64> = values.iter().map(|v| v.get(term).unwrap()).collect();
+        let (first, last) = (mean(&s[..3]), mean(&s[57..]));
+        eprintln!("LMP {term}: {first:.4} → {last:.4}");
+        assert!(last < first - 0.4, "LMP `{term}` loss {first:.4} → {last:.4}");
+    }
+}
+
+#[test]
+fn skill_decoder_steps_match_the_full_window() {
+    let cfg = NnConfig::tiny();
+    let device = cpu();
+    let lmp = Lmp::new(&cfg, &device);
+    let frames = Obs::Rgb(gaussian_like([2, 5, 3, 16, 16], &device, &mut rng(21)).clamp(-1.0, 1.0));
+    let z = gaussian_like([2, cfg.lmp.skill_dim], &device, &mut rng(22)).tanh();
+    let (dist, _) = lmp.decoder.forward(&frames, z.clone(), None);
+    let full = to_vec(dist.deterministic().narrow(1, 4, 1));
+    let mut state = None;
+    let mut last = vec![];
+    for t in 0..5 {
+        let (a, s) = lmp.decoder.step(&frames.narrow_time(t, 1), z.clone(), state.as_ref());
+        state = Some(s);
+        last = to_vec(a);
+    }
+    for (x, y) in full.iter().zip(&last) {
+        assert!((x - y).abs() < 1e-5, "{full:?} vs {last:?}");
+    }
+}
+
+#[test]
+fn unet_output_has_the_input_shape() {
+    let cfg = NnConfig::tiny();
+    let device = cpu();
+    let unet = TemporalUnet::new(&cfg.unet, 5, &device);
+    let x = gaussian_like([3, cfg.diffusion.horizon, 5], &device, &mut rng(23));
+    let y = unet.forward(x, Tensor::full([3], 7.0, &device), None);
+    assert_eq!(y.dims(), [3, cfg.diffusion.horizon, 5]);
+}
