@@ -57,6 +57,11 @@ pub enum BenchWhat {
         #[command(flatten)]
         config: ConfigArg,
     },
+    /// Neural modules: DTAMP/LMP update, DDPM vs DDIM planning and control-step latency.
+    Nn {
+        #[command(flatten)]
+        args: crate::nn::bench::NnBenchArgs,
+    },
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -67,6 +72,10 @@ pub fn run(cli: Cli) -> Result<()> {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
                 let r = crate::bench::bench_sim(&cfg, steps)?;
                 crate::bench::print_sim(&cfg, &r);
+                Ok(())
+            }
+            BenchWhat::Nn { args } => {
+                print!("{}", crate::nn::bench::markdown(&crate::nn::bench::run(&args)?));
                 Ok(())
             }
         },

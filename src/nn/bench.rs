@@ -1,1 +1,235 @@
-//! placeholder
+//! `dtamp bench nn`: wall-clock cost of DTAMP and LMP updates, planning (DDPM-N vs DDIM-k) and one
+//! control step (encode + actor + skill-decoder step), on synthetic inputs, printed as Markdown
+//! next to the authors' PyTorch numbers on the same 2-core CPU (from the issue).
+
+use crate::nn::config::{NnConfig, ObsMode, SamplerKind};
+use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads};
+use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
+use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
+use crate::nn::perception::Obs;
+use crate::nn::rng::gaussian_like;
+use anyhow::{Context, Result};
+use burn::module::Module;
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct NnBenchArgs {
+    /// Device: cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Reduced config (default: the embedded configs/nn/cpu.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Paper-size config (default: the embedded configs/nn/paper.toml).
+    #[arg(long)]
+    pub paper_config: Option<PathBuf>,
+    /// Timed updates at the reduced config (after one untimed warm-up).
+    #[arg(long, default_value_t = 5)]
+    pub updates: usize,
+    /// Timed updates at paper size.
+    #[arg(long, default_value_t = 2)]
+    pub paper_updates: usize,
+    /// DDIM step counts k to time against DDPM-N.
+    #[arg(long, value_delimiter = ',', default_value = "10,20")]
+    pub ddim_steps: Vec<usize>,
+    /// Timed control steps.
+    #[arg(long, default_value_t = 100)]
+    pub control_steps: usize,
+    /// libtorch CPU threads (default: libtorch's own choice).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Skip the (slow) paper-size rows.
+    #[arg(long)]
+    pub skip_paper: bool,
+}
+
+/// One measured row.
+#[derive(Debug, Clone)]
+pub struct BenchRow {
+    pub what: String,
+    pub config: String,
+    /// Mean wall-clock milliseconds per call.
+    pub ours_ms: f64,
+    /// The authors' PyTorch number on this CPU, when the issue lists one.
+    pub authors_ms: Option<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct BenchReport {
+    pub device: String,
+    pub threads: usize,
+    /// `OMP_WAIT_POLICY` as seen by this process (PASSIVE avoids spin stalls on shared cores).
+    pub omp_wait_policy: String,
+    pub rows: Vec<BenchRow>,
+}
+
+/// Mean milliseconds of `f` over `n` calls after one untimed warm-up call.
+fn time_ms(n: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let t0 = Instant::now();
+    for _ in 0..n.max(1) {
+        f()?;
+    }
+    Ok(t0.elapsed().as_secs_f64() * 1e3 / n.max(1) as f64)
+}
+
+fn random_obs(cfg: &NnConfig, b: usize, t: usize, device: &Device, r: &mut ChaCha8Rng) -> Obs {
+    match cfg.obs {
+        ObsMode::Rgb => Obs::Rgb(gaussian_like([b, t, 3, cfg.image_size, cfg.image_size], device, r).clamp(-1.0, 1.0)),
+        ObsMode::State => Obs::State(gaussian_like([b, t, cfg.state_dim], device, r).clamp(-1.0, 1.0)),
+    }
+}
+
+fn dtamp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> DtampBatch {
+    let (b, h) = (cfg.dtamp.batch_size, cfg.diffusion.horizon);
+    let delta: Vec<f32> = (0..b).map(|_| r.random_range(0.5..=1.0)).collect();
+    DtampBatch {
+        obs: random_obs(cfg, b, h, device, r),
+        target: None,
+        actions: gaussian_like([b, h, cfg.actor.act_dim], device, r).tanh(),
+        delta: Some(Tensor::from_data(TensorData::new(delta, [b]), device)),
+    }
+}
+
+fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
+    let (b, t) = (cfg.lmp.batch_size, cfg.lmp.window);
+    LmpBatch {
+        obs: random_obs(cfg, b, t, device, r),
+        actions: gaussian_like([b, t, cfg.lmp.action_dim], device, r).tanh(),
+        goal: random_obs(cfg, b, 1, device, r),
+    }
+}
+
+/// Measures one config; `label` names it in the table; `authors` holds the issue's numbers
+/// (DTAMP update, LMP update, DDPM planning, control step) in ms.
+fn bench_config(
+    cfg: &NnConfig,
+    label: &str,
+    spec: &DeviceSpec,
+    updates: usize,
+    args: &NnBenchArgs,
+    authors: [Option<f64>; 4],
+) -> Result<Vec<BenchRow>> {
+    let mut rows = vec![];
+    let mut row = |what: String, ours_ms: f64, authors_ms: Option<f64>| {
+        eprintln!("[bench nn] {label}: {what}: {ours_ms:.1} ms");
+        rows.push(BenchRow { what, config: label.to_string(), ours_ms, authors_ms });
+    };
+    let mut r = ChaCha8Rng::seed_from_u64(0);
+    let train = spec.autodiff();
+
+    let batch = dtamp_batch(cfg, &train, &mut r);
+    let mut trainer = dtamp_trainer(Dtamp::new(cfg, &train));
+    let ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
+    let (b, h) = (cfg.dtamp.batch_size, cfg.diffusion.horizon);
+    row(format!("DTAMP update (batch {b}×{h})"), ms, authors[0]);
+    let dtamp = trainer.model.valid();
+    drop(trainer);
+
+    let batch = lmp_batch(cfg, &train, &mut r);
+    let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps);
+    let ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
+    let l = &cfg.lmp;
+    row(format!("LMP update (batch {}×{}, decoder GRU {})", l.batch_size, l.window, l.decoder_hidden), ms, authors[1]);
+    let lmp = trainer.model.valid();
+    drop(trainer);
+
+    let device = spec.device();
+    let frames = random_obs(cfg, 2, 1, &device, &mut r);
+    let g = dtamp.encode(&frames).squeeze_dim::<2>(1);
+    let (g0, g1) = (g.clone().narrow(0, 0, 1), g.narrow(0, 1, 1));
+    let n = cfg.diffusion.steps;
+    let mut opts = cfg.planner.clone();
+    opts.sampler = SamplerKind::Ddpm;
+    opts.guidance = false;
+    let ddpm = time_ms(1, || dtamp.plan(g0.clone(), g1.clone(), &opts, &mut r).map(|p| drop(p.into_data())))?;
+    row(format!("plan DDPM-{n} (U-Net dim {})", cfg.unet.dim), ddpm, authors[2]);
+    for &k in &args.ddim_steps {
+        opts.sampler = SamplerKind::Ddim;
+        opts.ddim_steps = k.clamp(1, n);
+        let ms = time_ms(3, || dtamp.plan(g0.clone(), g1.clone(), &opts, &mut r).map(|p| drop(p.into_data())))?;
+        row(format!("plan DDIM-{k} ({:.0}× faster than DDPM-{n})", ddpm / ms), ms, None);
+    }
+    if cfg.unet.delta_condition {
+        opts.sampler = SamplerKind::Ddim;
+        opts.ddim_steps = args.ddim_steps.first().copied().unwrap_or(10).clamp(1, n);
+        opts.guidance = true;
+        let ms = time_ms(3, || dtamp.plan(g0.clone(), g1.clone(), &opts, &mut r).map(|p| drop(p.into_data())))?;
+        row(format!("plan DDIM-{} with Δ guidance", opts.ddim_steps), ms, None);
+    }
+
+    let frame = random_obs(cfg, 1, 1, &device, &mut r);
+    let milestone = g0.clone();
+    let mut state = None;
+    let mut t = 0usize;
+    let ms = time_ms(args.control_steps, || {
+        let (_g, z) = dtamp.control(&frame, milestone.clone());
+        if t.is_multiple_of(cfg.lmp.window) {
+            state = None;
+        }
+        let (action, s) = lmp.decoder.step(&frame, z, state.as_ref());
+        state = Some(s);
+        t += 1;
+        drop(action.into_data());
+        Ok(())
+    })?;
+    row("control step (encode + actor + skill-decoder step)".into(), ms, authors[3]);
+    Ok(rows)
+}
+
+/// Runs the benchmark; see [`NnBenchArgs`].
+pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
+    let spec: DeviceSpec = args.device.parse()?;
+    if let Some(n) = args.threads {
+        set_cpu_threads(n);
+    }
+    let cpu_cfg = match &args.config {
+        Some(p) => NnConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
+        None => NnConfig::cpu(),
+    };
+    let mut rows = bench_config(
+        &cpu_cfg,
+        "cpu.toml",
+        &spec,
+        args.updates,
+        args,
+        [Some(1180.0), Some(270.0), Some(1800.0), Some(4.3)],
+    )?;
+    if !args.skip_paper {
+        let paper_cfg = match &args.paper_config {
+            Some(p) => NnConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
+            None => NnConfig::paper(),
+        };
+        rows.extend(bench_config(
+            &paper_cfg,
+            "paper.toml",
+            &spec,
+            args.paper_updates,
+            args,
+            [Some(7200.0), Some(4100.0), Some(16000.0), Some(13.5)],
+        )?);
+    }
+    let omp_wait_policy = std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "unset".into());
+    Ok(BenchReport { device: args.device.clone(), threads: cpu_threads(), omp_wait_policy, rows })
+}
+
+/// The report as a Markdown table.
+pub fn markdown(report: &BenchReport) -> String {
+    let mut s = format!(
+        "Neural-module timings, device `{}`, {} libtorch thread(s), OMP_WAIT_POLICY {}; mean wall-clock ms per call.\n\n",
+        report.device, report.threads, report.omp_wait_policy
+    );
+    s.push_str("| config | measurement | ours (ms) | authors' PyTorch (ms) | speed-up |\n|---|---|---:|---:|---:|\n");
+    for r in &report.rows {
+        let (authors, speedup) = match r.authors_ms {
+            Some(a) => (format!("{a:.1}"), format!("{:.1}×", a / r.ours_ms)),
+            None => ("–".into(), "–".into()),
+        };
+        s.push_str(&format!("| {} | {} | {:.1} | {authors} | {speedup} |\n", r.config, r.what, r.ours_ms));
+    }
+    s
+}

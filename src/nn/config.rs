@@ -502,7 +502,7 @@ mod tests {
             (CPU_TOML, "kl_balance = 0.2", "kl_balance = 1.5", "lmp.kl_balance"),
             (PAPER_TOML, "guidance = false", "guidance = true", "planner.guidance"),
             (CPU_TOML, "image_size = 64 ", "image_size = 72 ", "decoder.kernels/strides"),
-            (CPU_TOML, "kernels = [4, 4, 3]", "kernels = [70, 4, 3]", "perception.kernels[0]"),
+            (CPU_TOML, "kernels = [8, 4, 3]", "kernels = [70, 4, 3]", "perception.kernels[0]"),
         ];
         for (base, from, to, key) in cases {
             assert!(base.contains(from), "config lacks `{from}`");

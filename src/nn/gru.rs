@@ -2,9 +2,53 @@
 //! `reset_after` formulation). Weights start U(±1/√hidden) like PyTorch's `nn.GRU`.
 //! The backward direction runs a second GRU on the time-reversed sequence and re-reverses its
 //! outputs; layer l + 1 reads the concatenation of both directions of layer l.
+//!
+//! The sequence loop ([`gru_sequence`]) evaluates Burn's `Gru` equations on its parameters with
+//! the three gates fused: one matmul for all T input projections and one hidden matmul per step
+//! (Burn's own loop does six matmuls and a full-tensor `slice_assign` per step, ~2–3× slower here).
 
 use burn::nn::{Gru, GruConfig, Initializer};
 use burn::prelude::*;
+use burn::tensor::activation::sigmoid;
+
+/// Burn's `Gru::forward` (reset_after, sigmoid gates, tanh candidate, no clip) over x (B, T, d_in)
+/// from h_0 (zeros if `None`): r, z = σ(W_{ir,iz} x + b + W_{hr,hz} h + b),
+/// n = tanh(W_in x + b_in + r ⊙ (W_hn h + b_hn)), h' = (1 − z) ⊙ n + z ⊙ h. Returns (B, T, hidden).
+pub fn gru_sequence(gru: &Gru, x: Tensor<3>, h0: Option<Tensor<2>>) -> Tensor<3> {
+    debug_assert!(gru.reset_after && gru.clip.is_none());
+    let [b, t, d] = x.dims();
+    let h = gru.d_hidden;
+    let gates = [&gru.update_gate, &gru.reset_gate, &gru.new_gate];
+    let cat_w = |f: &dyn Fn(&burn::nn::GateController) -> &burn::nn::Linear| {
+        Tensor::cat(gates.iter().map(|g| f(g).weight.val()).collect(), 1)
+    };
+    let cat_b = |f: &dyn Fn(&burn::nn::GateController) -> &burn::nn::Linear| -> Option<Tensor<1>> {
+        gates.iter().map(|g| f(g).bias.as_ref().map(|p| p.val())).collect::<Option<Vec<_>>>().map(|v| Tensor::cat(v, 0))
+    };
+    let (wx, bx) = (cat_w(&|g| &g.input_transform), cat_b(&|g| &g.input_transform));
+    let (wh, bh) = (cat_w(&|g| &g.hidden_transform), cat_b(&|g| &g.hidden_transform));
+    let mut xp = x.reshape([b * t, d]).matmul(wx);
+    if let Some(bx) = bx {
+        xp = xp + bx.unsqueeze_dim(0);
+    }
+    let xp = xp.reshape([b, t, 3 * h]);
+    let bh = bh.map(|v| v.unsqueeze_dim::<2>(0));
+    let mut state = h0.unwrap_or_else(|| Tensor::zeros([b, h], &xp.device()));
+    let mut outs = Vec::with_capacity(t);
+    for s in 0..t {
+        let xs = xp.clone().narrow(1, s, 1).reshape([b, 3 * h]);
+        let mut hp = state.clone().matmul(wh.clone());
+        if let Some(bh) = &bh {
+            hp = hp + bh.clone();
+        }
+        let zr = sigmoid(xs.clone().narrow(1, 0, 2 * h) + hp.clone().narrow(1, 0, 2 * h));
+        let (z, r) = (zr.clone().narrow(1, 0, h), zr.narrow(1, h, h));
+        let n = (xs.narrow(1, 2 * h, h) + r * hp.narrow(1, 2 * h, h)).tanh();
+        state = n.clone() + z * (state - n);
+        outs.push(state.clone());
+    }
+    Tensor::stack(outs, 1)
+}
 
 #[derive(Module, Debug)]
 pub struct StackedGru {
@@ -46,7 +90,7 @@ impl StackedGru {
         let mut h = x;
         let mut finals = Vec::with_capacity(self.fwd.len());
         for (l, layer) in self.fwd.iter().enumerate() {
-            h = layer.forward(h, state.map(|s| s[l].clone()));
+            h = gru_sequence(layer, h, state.map(|s| s[l].clone()));
             finals.push(h.clone().narrow(1, t - 1, 1).squeeze_dim(1));
         }
         (h, finals)
@@ -59,11 +103,34 @@ impl StackedGru {
         let mut h = x;
         let mut out = None;
         for (f, b) in self.fwd.iter().zip(&self.bwd) {
-            let of = f.forward(h.clone(), None);
-            let ob = b.forward(h.flip([1]), None).flip([1]);
+            let of = gru_sequence(f, h.clone(), None);
+            let ob = gru_sequence(b, h.flip([1]), None).flip([1]);
             h = Tensor::cat(vec![of.clone(), ob.clone()], 2);
             out = Some((of, ob));
         }
         out.expect("at least one layer")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::device::DeviceSpec;
+    use crate::nn::rng::gaussian_like;
+    use rand::SeedableRng;
+
+    #[test]
+    fn fused_sequence_equals_burns_gru() {
+        let device = DeviceSpec::Cpu.device();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let g = gru(5, 7, &device);
+        let x = gaussian_like([3, 4, 5], &device, &mut r);
+        let h0 = gaussian_like([3, 7], &device, &mut r);
+        for init in [None, Some(h0)] {
+            let want = g.forward(x.clone(), init.clone());
+            let got = gru_sequence(&g, x.clone(), init);
+            let diff = (want - got).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-5, "max |Δ| = {diff}");
+        }
     }
 }

@@ -15,7 +15,12 @@ use crate::nn::config::UnetConfig;
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::prelude::*;
-use burn::tensor::activation::mish;
+
+/// Mish(x) = x · tanh(softplus(x)), in 5 tensor ops (Burn's takes 9; the U-Net is op-overhead
+/// bound at batch 1). softplus is evaluated on min(x, 20), where tanh has saturated to 1 in f32.
+pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    x.clone() * x.clamp_max(20.0).exp().log1p().tanh()
+}
 
 /// Conv1d(k, same padding) → GroupNorm → Mish.
 #[derive(Module, Debug)]
@@ -58,8 +63,9 @@ impl ResidualTemporalBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<3>, t: Tensor<2>) -> Tensor<3> {
-        let h = self.block1.forward(x.clone()) + self.time.forward(mish(t)).unsqueeze_dim(2);
+    /// `mish_t` = Mish(t), computed once per U-Net pass (identical for every block).
+    fn forward(&self, x: Tensor<3>, mish_t: Tensor<2>) -> Tensor<3> {
+        let h = self.block1.forward(x.clone()) + self.time.forward(mish_t).unsqueeze_dim(2);
         let h = self.block2.forward(h);
         let r = match &self.residual {
             Some(conv) => conv.forward(x),
@@ -179,6 +185,7 @@ impl TemporalUnet {
             };
             t = Tensor::cat(vec![t, e], 1);
         }
+        let t = mish(t);
         let mut h = x.swap_dims(1, 2);
         let mut skips = Vec::with_capacity(self.downs.len());
         for level in &self.downs {
@@ -209,4 +216,19 @@ pub fn sinusoidal_embedding(n: Tensor<1>, dim: usize) -> Tensor<2> {
     let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &n.device()).unsqueeze_dim(0);
     let arg = n.unsqueeze_dim(1) * freqs;
     Tensor::cat(vec![arg.clone().sin(), arg.cos()], 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::device::DeviceSpec;
+
+    #[test]
+    fn mish_matches_burns_definition() {
+        let device = DeviceSpec::Cpu.device();
+        let x = Tensor::<1>::from_floats([-100.0, -20.0, -3.0, -0.5, 0.0, 0.7, 4.0, 19.0, 25.0, 80.0], &device);
+        let want = burn::tensor::activation::mish(x.clone());
+        let diff = (mish(x) - want).abs().max().into_scalar::<f32>();
+        assert!(diff < 1e-5, "max |Δ| = {diff}");
+    }
 }
