@@ -33,7 +33,7 @@ fn rng(seed: u64) -> ChaCha8Rng {
 }
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().to_vec::<f32>().expect("f32 tensor")
+    t.try_into_vec_as::<f32>().expect("f32 tensor")
 }
 
 /// Random observations/actions of a DTAMP batch for `cfg` (images or states in [−1, 1]).

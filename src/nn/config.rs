@@ -300,8 +300,8 @@ impl NnConfig {
     }
 
     pub fn from_toml_str(text: &str, file: &str) -> Result<NnConfig, NnConfigError> {
-        let cfg: NnConfig =
-            toml::from_str(text).map_err(|e| NnConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        let cfg: NnConfig = toml::from_str(text)
+            .map_err(|e| NnConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -362,7 +362,11 @@ impl NnConfig {
         p.feature_size(self.image_size)?;
         let d = &self.decoder;
         if d.channels.is_empty() || d.kernels.len() != d.channels.len() || d.strides.len() != d.channels.len() {
-            return bad("decoder.channels/kernels/strides", (&d.channels, &d.kernels, &d.strides), "need equal, non-zero lengths");
+            return bad(
+                "decoder.channels/kernels/strides",
+                (&d.channels, &d.kernels, &d.strides),
+                "need equal, non-zero lengths",
+            );
         }
         positive("decoder.fc_dim", d.fc_dim)?;
         positive_list("decoder.channels", &d.channels)?;
@@ -394,7 +398,11 @@ impl NnConfig {
         }
         for &m in &u.dim_mults {
             if !(u.dim * m).is_multiple_of(u.groups) {
-                return bad("unet.dim_mults", &u.dim_mults, &format!("dim·mult = {} is not divisible by unet.groups", u.dim * m));
+                return bad(
+                    "unet.dim_mults",
+                    &u.dim_mults,
+                    &format!("dim·mult = {} is not divisible by unet.groups", u.dim * m),
+                );
             }
         }
         finite_in("unet.condition_dropout", u.condition_dropout, 0.0, 1.0)?;

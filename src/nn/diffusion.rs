@@ -44,7 +44,8 @@ impl NoiseSchedule {
                 Some(*acc)
             })
             .collect();
-        let alphas_cumprod_prev: Vec<f64> = std::iter::once(1.0).chain(alphas_cumprod[..steps - 1].iter().copied()).collect();
+        let alphas_cumprod_prev: Vec<f64> =
+            std::iter::once(1.0).chain(alphas_cumprod[..steps - 1].iter().copied()).collect();
         let mut posterior_log_variance = Vec::with_capacity(steps);
         let mut posterior_c1 = Vec::with_capacity(steps);
         let mut posterior_c2 = Vec::with_capacity(steps);
@@ -128,7 +129,12 @@ pub struct DdpmScheduler {
 
 impl DdpmScheduler {
     pub fn new(schedule: &NoiseSchedule, noise_scale: f64, clip_x0: Option<f64>) -> Self {
-        DdpmScheduler { schedule: schedule.clone(), timesteps: (0..schedule.len()).rev().collect(), noise_scale, clip_x0 }
+        DdpmScheduler {
+            schedule: schedule.clone(),
+            timesteps: (0..schedule.len()).rev().collect(),
+            noise_scale,
+            clip_x0,
+        }
     }
 }
 
@@ -242,7 +248,12 @@ pub struct PaperEq10Scheduler {
 
 impl PaperEq10Scheduler {
     pub fn new(schedule: &NoiseSchedule, noise_scale: f64, clip_x0: Option<f64>) -> Self {
-        PaperEq10Scheduler { schedule: schedule.clone(), timesteps: (0..schedule.len()).rev().collect(), noise_scale, clip_x0 }
+        PaperEq10Scheduler {
+            schedule: schedule.clone(),
+            timesteps: (0..schedule.len()).rev().collect(),
+            noise_scale,
+            clip_x0,
+        }
     }
 }
 

@@ -36,11 +36,10 @@ impl Dml {
         let log_one_minus_cdf_min = softplus(min_in.clone(), 1.0).neg();
         let cdf_delta = sigmoid(plus_in) - sigmoid(min_in);
         let log_pdf_mid = mid_in.clone() - log_s - softplus(mid_in, 1.0).mul_scalar(2.0);
-        let interior = cdf_delta
-            .clone()
-            .clamp_min(1e-12)
-            .log()
-            .mask_where(cdf_delta.lower_equal_elem(1e-5), log_pdf_mid.sub_scalar(((num_classes as f64 - 1.0) / 2.0).ln()));
+        let interior = cdf_delta.clone().clamp_min(1e-12).log().mask_where(
+            cdf_delta.lower_equal_elem(1e-5),
+            log_pdf_mid.sub_scalar(((num_classes as f64 - 1.0) / 2.0).ln()),
+        );
         let log_probs = interior
             .mask_where(y.clone().greater_elem(0.999), log_one_minus_cdf_min)
             .mask_where(y.lower_elem(-0.999), log_cdf_plus);

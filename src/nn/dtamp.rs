@@ -126,7 +126,13 @@ impl Dtamp {
 
     /// Milestones g_1..g_{H−1} (B, H−1, D) from g_0 to g_goal (each (B, D)); the last row is g_goal.
     /// Each half of the sample is L2-renormalised. Use a `valid()` model for speed.
-    pub fn plan(&self, g0: Tensor<2>, g_goal: Tensor<2>, opts: &PlannerConfig, rng: &mut impl Rng) -> Result<Tensor<3>> {
+    pub fn plan(
+        &self,
+        g0: Tensor<2>,
+        g_goal: Tensor<2>,
+        opts: &PlannerConfig,
+        rng: &mut impl Rng,
+    ) -> Result<Tensor<3>> {
         let x = self.planner.sample(g0, g_goal, opts, rng)?;
         let [_, h, _] = x.dims();
         Ok(normalize_halves(x.narrow(1, 1, h - 1), self.cfg.half_dim()))

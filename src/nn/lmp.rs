@@ -59,8 +59,8 @@ impl SquashedGaussian {
     /// Mean over batch and dims of KL(self ‖ other) between the pre-tanh Gaussians.
     pub fn kl(&self, other: &SquashedGaussian) -> Tensor<1> {
         let var_ratio = (self.log_std.clone() - other.log_std.clone()).mul_scalar(2.0).exp();
-        let mean_term = (self.mean.clone() - other.mean.clone()).powi_scalar(2)
-            / other.log_std.clone().mul_scalar(2.0).exp();
+        let mean_term =
+            (self.mean.clone() - other.mean.clone()).powi_scalar(2) / other.log_std.clone().mul_scalar(2.0).exp();
         (other.log_std.clone() - self.log_std.clone() + (var_ratio + mean_term).mul_scalar(0.5)).sub_scalar(0.5).mean()
     }
 }
@@ -267,7 +267,11 @@ impl Lmp {
         let [b, t] = batch.obs.batch_time();
         let [ba, ta, a] = batch.actions.dims();
         if (ba, ta, a) != (b, t, self.cfg.action_dim) {
-            bail!("LMP batch: actions are {:?}, expected [{b}, {t}, {}] (lmp.action_dim)", [ba, ta, a], self.cfg.action_dim);
+            bail!(
+                "LMP batch: actions are {:?}, expected [{b}, {t}, {}] (lmp.action_dim)",
+                [ba, ta, a],
+                self.cfg.action_dim
+            );
         }
         let q = self.recognition.forward(&batch.obs, batch.actions.clone());
         let p = self.proposal.forward(&batch.obs.narrow_time(0, 1), &batch.goal);

@@ -86,7 +86,13 @@ impl Planner {
 
     /// Samples (B, H, C) sequences with rows 0 and H−1 fixed to g_0 and g_goal (B, C).
     /// Call it on a `valid()` (no-autodiff) module for speed.
-    pub fn sample(&self, g0: Tensor<2>, g_goal: Tensor<2>, opts: &PlannerConfig, rng: &mut impl Rng) -> Result<Tensor<3>> {
+    pub fn sample(
+        &self,
+        g0: Tensor<2>,
+        g_goal: Tensor<2>,
+        opts: &PlannerConfig,
+        rng: &mut impl Rng,
+    ) -> Result<Tensor<3>> {
         let [b, c] = g0.dims();
         let device = g0.device();
         if opts.guidance && !self.unet.is_delta_conditioned() {
@@ -105,7 +111,11 @@ impl Planner {
         let eps_fn = |x: Tensor<3>, n: usize| match &guided {
             None => self.unet.forward(x, Tensor::full([b], n as f32, &device), None),
             Some(cond) => {
-                let both = self.unet.forward(Tensor::cat(vec![x.clone(), x], 0), Tensor::full([2 * b], n as f32, &device), Some(cond));
+                let both = self.unet.forward(
+                    Tensor::cat(vec![x.clone(), x], 0),
+                    Tensor::full([2 * b], n as f32, &device),
+                    Some(cond),
+                );
                 let uncond = both.clone().narrow(0, 0, b);
                 let conditioned = both.narrow(0, b, b);
                 uncond.clone() + (conditioned - uncond).mul_scalar(beta)

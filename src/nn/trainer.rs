@@ -42,7 +42,8 @@ impl<M: Module> Trainer<M> {
     }
 
     pub fn load_optimizer(mut self, path: &Path) -> Result<Self> {
-        self.optim = self.optim.load(path).map_err(|e| anyhow::anyhow!("loading optimizer from {}: {e}", path.display()))?;
+        self.optim =
+            self.optim.load(path).map_err(|e| anyhow::anyhow!("loading optimizer from {}: {e}", path.display()))?;
         Ok(self)
     }
 }
@@ -78,4 +79,3 @@ impl std::fmt::Display for LossValues {
         Ok(())
     }
 }
-

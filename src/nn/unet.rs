@@ -141,8 +141,9 @@ impl TemporalUnet {
             .map(|(l, &(i, o))| DownLevel {
                 res1: rtb(i, o),
                 res2: rtb(o, o),
-                down: (l + 1 < levels)
-                    .then(|| Conv1dConfig::new(o, o, 3).with_stride(2).with_padding(PaddingConfig1d::Explicit(1, 1)).init(device)),
+                down: (l + 1 < levels).then(|| {
+                    Conv1dConfig::new(o, o, 3).with_stride(2).with_padding(PaddingConfig1d::Explicit(1, 1)).init(device)
+                }),
             })
             .collect();
         let mid = *dims.last().expect("at least one level");
