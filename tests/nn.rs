@@ -137,6 +137,27 @@ fn nearest_negatives_come_from_other_sequences() {
     }
 }
 
+#[test]
+fn shuffled_negatives_roll_the_batch_and_permute_time() {
+    let device = cpu();
+    let (b, h, d) = (3, 5, 2);
+    // Code of sequence i, frame k = (i, k).
+    let v: Vec<f32> = (0..b).flat_map(|i| (0..h).flat_map(move |k| [i as f32, k as f32])).collect();
+    let g = Tensor::<3>::from_data(TensorData::new(v, [b, h, d]), &device);
+    let neg = to_vec(negatives(&g, dtamp::nn::config::NegativeMode::Shuffled, &mut rng(2)));
+    let perm: Vec<f32> = (0..h).map(|k| neg[k * d + 1]).collect();
+    let mut sorted = perm.clone();
+    sorted.sort_by(f32::total_cmp);
+    assert_eq!(sorted, (0..h).map(|k| k as f32).collect::<Vec<_>>(), "time axis is a permutation");
+    for i in 0..b {
+        for k in 0..h {
+            let at = (i * h + k) * d;
+            assert_eq!(neg[at], ((i + 1) % b) as f32, "sequence {i} takes sequence {}'s codes", (i + 1) % b);
+            assert_eq!(neg[at + 1], perm[k], "one permutation shared by all sequences");
+        }
+    }
+}
+
 /// Squared gradient norms of the named parameter groups for one loss term.
 fn group_norms(model: &Dtamp, loss: Tensor<1>) -> Vec<(&'static str, f64)> {
     let grads = loss.backward();
@@ -402,6 +423,31 @@ fn save_then_load_gives_bit_identical_outputs() {
     lmp.clone().save_file(dir.join("lmp.bpk")).unwrap();
     let loaded = Lmp::new(&cfg, &device).load_file(dir.join("lmp.bpk"));
     assert_eq!(run_lmp(&loaded), before);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn training_resumes_exactly_from_a_checkpoint() {
+    let cfg = NnConfig::tiny();
+    let device = train_device();
+    let dir = std::env::temp_dir().join(format!("dtamp-nn-resume-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let batch = dtamp_batch(&cfg, &device, &mut rng(30));
+    let mut a = dtamp_trainer(Dtamp::new(&cfg, &device));
+    for s in 0..2 {
+        a.step(&batch, &mut rng(31 + s)).unwrap();
+    }
+    a.model.clone().save_file(dir.join("model.bpk")).unwrap();
+    a.save_optimizer(&dir.join("optim.bpk")).unwrap();
+    let mut b = dtamp_trainer(Dtamp::new(&cfg, &device).load_file(dir.join("model.bpk")))
+        .load_optimizer(&dir.join("optim.bpk"))
+        .unwrap();
+    b.updates = a.updates;
+    let va = a.step(&batch, &mut rng(40)).unwrap();
+    let vb = b.step(&batch, &mut rng(40)).unwrap();
+    assert_eq!(va, vb);
+    let probe = |m: &Dtamp| to_vec(m.valid().encode(&batch.obs.narrow_time(0, 1)).without_autodiff());
+    assert_eq!(probe(&a.model), probe(&b.model), "the resumed Adam step must equal the original");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -5,11 +5,43 @@
 //!
 //! The sequence loop ([`gru_sequence`]) evaluates Burn's `Gru` equations on its parameters with
 //! the three gates fused: one matmul for all T input projections and one hidden matmul per step
-//! (Burn's own loop does six matmuls and a full-tensor `slice_assign` per step, ~2–3× slower here).
+//! (Burn's own loop does six matmuls and a full-tensor `slice_assign` per step, ~1.5× slower here).
 
-use burn::nn::{Gru, GruConfig, Initializer};
+use burn::nn::{Gru, GruConfig, Initializer, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
+
+/// The three gates' affine maps (update, reset, new) side by side: v ↦ [z | r | n], (·, 3H).
+/// Fused into one matmul by concatenating the weights, which copies them: worth it over a sequence,
+/// not for a single step (acting), which keeps the three products.
+struct Affine3 {
+    fused: Option<(Tensor<2>, Option<Tensor<1>>)>,
+    parts: [Linear; 3],
+}
+
+impl Affine3 {
+    fn new(parts: [&Linear; 3], fuse: bool) -> Self {
+        let fused = fuse.then(|| {
+            let w = Tensor::cat(parts.iter().map(|l| l.weight.val()).collect(), 1);
+            let b = parts.iter().map(|l| l.bias.as_ref().map(|p| p.val())).collect::<Option<Vec<_>>>();
+            (w, b.map(|b| Tensor::cat(b, 0)))
+        });
+        Affine3 { fused, parts: parts.map(|l| l.clone()) }
+    }
+
+    fn forward(&self, v: Tensor<2>) -> Tensor<2> {
+        match &self.fused {
+            Some((w, b)) => {
+                let y = v.matmul(w.clone());
+                match b {
+                    Some(b) => y + b.clone().unsqueeze_dim(0),
+                    None => y,
+                }
+            }
+            None => Tensor::cat(self.parts.iter().map(|l| l.forward(v.clone())).collect(), 1),
+        }
+    }
+}
 
 /// Burn's `Gru::forward` (reset_after, sigmoid gates, tanh candidate, no clip) over x (B, T, d_in)
 /// from h_0 (zeros if `None`): r, z = σ(W_{ir,iz} x + b + W_{hr,hz} h + b),
@@ -19,28 +51,14 @@ pub fn gru_sequence(gru: &Gru, x: Tensor<3>, h0: Option<Tensor<2>>) -> Tensor<3>
     let [b, t, d] = x.dims();
     let h = gru.d_hidden;
     let gates = [&gru.update_gate, &gru.reset_gate, &gru.new_gate];
-    let cat_w = |f: &dyn Fn(&burn::nn::GateController) -> &burn::nn::Linear| {
-        Tensor::cat(gates.iter().map(|g| f(g).weight.val()).collect(), 1)
-    };
-    let cat_b = |f: &dyn Fn(&burn::nn::GateController) -> &burn::nn::Linear| -> Option<Tensor<1>> {
-        gates.iter().map(|g| f(g).bias.as_ref().map(|p| p.val())).collect::<Option<Vec<_>>>().map(|v| Tensor::cat(v, 0))
-    };
-    let (wx, bx) = (cat_w(&|g| &g.input_transform), cat_b(&|g| &g.input_transform));
-    let (wh, bh) = (cat_w(&|g| &g.hidden_transform), cat_b(&|g| &g.hidden_transform));
-    let mut xp = x.reshape([b * t, d]).matmul(wx);
-    if let Some(bx) = bx {
-        xp = xp + bx.unsqueeze_dim(0);
-    }
-    let xp = xp.reshape([b, t, 3 * h]);
-    let bh = bh.map(|v| v.unsqueeze_dim::<2>(0));
+    let input = Affine3::new(gates.map(|g| &g.input_transform), t > 1);
+    let hidden = Affine3::new(gates.map(|g| &g.hidden_transform), t > 1);
+    let xp = input.forward(x.reshape([b * t, d])).reshape([b, t, 3 * h]);
     let mut state = h0.unwrap_or_else(|| Tensor::zeros([b, h], &xp.device()));
     let mut outs = Vec::with_capacity(t);
     for s in 0..t {
         let xs = xp.clone().narrow(1, s, 1).reshape([b, 3 * h]);
-        let mut hp = state.clone().matmul(wh.clone());
-        if let Some(bh) = &bh {
-            hp = hp + bh.clone();
-        }
+        let hp = hidden.forward(state.clone());
         let zr = sigmoid(xs.clone().narrow(1, 0, 2 * h) + hp.clone().narrow(1, 0, 2 * h));
         let (z, r) = (zr.clone().narrow(1, 0, h), zr.narrow(1, h, h));
         let n = (xs.narrow(1, 2 * h, h) + r * hp.narrow(1, 2 * h, h)).tanh();
@@ -126,9 +144,9 @@ mod tests {
         let g = gru(5, 7, &device);
         let x = gaussian_like([3, 4, 5], &device, &mut r);
         let h0 = gaussian_like([3, 7], &device, &mut r);
-        for init in [None, Some(h0)] {
+        for (x, init) in [(x.clone(), None), (x.clone(), Some(h0.clone())), (x.narrow(1, 0, 1), Some(h0))] {
             let want = g.forward(x.clone(), init.clone());
-            let got = gru_sequence(&g, x.clone(), init);
+            let got = gru_sequence(&g, x, init);
             let diff = (want - got).abs().max().into_scalar::<f32>();
             assert!(diff < 1e-5, "max |Δ| = {diff}");
         }

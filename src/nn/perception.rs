@@ -52,6 +52,39 @@ impl Obs {
     }
 }
 
+/// Per-dimension min–max normalisation of state vectors to [−1, 1] (reference §6), from dataset
+/// statistics. Dimensions that never vary map to 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MinMaxNormalizer {
+    pub min: Vec<f32>,
+    pub max: Vec<f32>,
+}
+
+impl MinMaxNormalizer {
+    /// Statistics of `rows` (each of the same length); `None` if there are none.
+    pub fn fit<'a>(rows: impl IntoIterator<Item = &'a [f32]>) -> Option<MinMaxNormalizer> {
+        let mut it = rows.into_iter();
+        let first = it.next()?;
+        let (mut min, mut max) = (first.to_vec(), first.to_vec());
+        for r in it {
+            assert_eq!(r.len(), min.len(), "state rows of different lengths");
+            for (i, &v) in r.iter().enumerate() {
+                min[i] = min[i].min(v);
+                max[i] = max[i].max(v);
+            }
+        }
+        Some(MinMaxNormalizer { min, max })
+    }
+
+    /// 2 (x − min) / (max − min) − 1 per dimension (0 where max = min).
+    pub fn apply(&self, x: &[f32]) -> Vec<f32> {
+        x.iter()
+            .zip(self.min.iter().zip(&self.max))
+            .map(|(&v, (&lo, &hi))| if hi > lo { 2.0 * (v - lo) / (hi - lo) - 1.0 } else { 0.0 })
+            .collect()
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct Perception {
     convs: Vec<Conv2d>,
@@ -126,4 +159,19 @@ pub fn spatial_softmax(features: Tensor<4>) -> Tensor<2> {
     let grid = Tensor::<2>::from_data(TensorData::new(grid, [h * w, 2]), &features.device());
     let p = softmax(features.reshape([n * c, h * w]), 1);
     p.matmul(grid).reshape([n, 2 * c])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn min_max_maps_the_data_range_to_plus_minus_one() {
+        let rows = [vec![0.0f32, 5.0, 1.0], vec![2.0, -5.0, 1.0], vec![1.0, 0.0, 1.0]];
+        let n = MinMaxNormalizer::fit(rows.iter().map(|r| r.as_slice())).unwrap();
+        assert_eq!(n.apply(&rows[0]), vec![-1.0, 1.0, 0.0]);
+        assert_eq!(n.apply(&rows[1]), vec![1.0, -1.0, 0.0]);
+        assert_eq!(n.apply(&rows[2]), vec![0.0, 0.0, 0.0]);
+        assert!(MinMaxNormalizer::fit(std::iter::empty()).is_none());
+    }
 }
