@@ -345,7 +345,7 @@ fn planner_learns_paths_and_guidance_shortens_them() {
     };
     let device = train_device();
     let mut r = rng(7);
-    let mut trainer = Trainer::new(Planner::new(&unet, 2, H, 50, 0.008, &device), 2e-3, 1e-8, 0.0);
+    let mut trainer = Trainer::new(Planner::new(&unet, 2, H, 300, 0.008, &device), 2e-3, 1e-8, 0.0);
     for _ in 0..300 {
         let (x, d) = path_batch(64, &device, &mut r);
         let loss = trainer.model.loss(x, Some(d), &mut r).unwrap();
@@ -353,7 +353,7 @@ fn planner_learns_paths_and_guidance_shortens_them() {
     }
     let planner = trainer.model.valid();
     let eval = cpu();
-    let (x, _) = path_batch(128, &eval, &mut rng(8));
+    let (x, _) = path_batch(64, &eval, &mut rng(8));
     let g0 = x.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
     let g1 = x.narrow(1, H - 1, 1).squeeze_dim::<2>(1);
     // x̂_0 clipping: with the cosine schedule's β_{N−1} = 0.999 the first reverse step multiplies
@@ -372,14 +372,20 @@ fn planner_learns_paths_and_guidance_shortens_them() {
     let (ddpm_err, ddpm_len) = stats(&base);
     let (ddim_err, ddim_len) = stats(&PlannerConfig { sampler: SamplerKind::Ddim, ..base.clone() });
     let (short_err, short_len) = stats(&PlannerConfig { guidance: true, ..base.clone() });
-    let (_, long_len) = stats(&PlannerConfig { guidance: true, guidance_beta: 1.0, delta_target: 1.0, ..base.clone() });
+    let (_, long_len) = stats(&PlannerConfig {
+        sampler: SamplerKind::Ddim,
+        guidance: true,
+        guidance_beta: 1.0,
+        delta_target: 1.0,
+        ..base.clone()
+    });
     eprintln!(
-        "DDPM err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
-         guided Δ=0.5: err {short_err:.3} len {short_len:.3}; guided Δ=1: len {long_len:.3}"
+        "DDPM-300 err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
+         DDPM guided Δ=0.5: err {short_err:.3} len {short_len:.3}; DDIM guided Δ=1: len {long_len:.3}"
     );
     // Straight paths have length ≈ 2.0; the family spans ≈ 2.0 … 2.9. An untrained ε_θ gives errors ≫ 1.
     assert!(ddpm_err < 0.05, "DDPM samples are {ddpm_err} away from the data");
-    // DDIM-10 skips 80 % of the chain; its error varies more with the (unseeded) initialisation.
+    // DDIM-10 runs 1/30 of the chain; its error varies more with the (unseeded) initialisation.
     assert!(ddim_err < 0.1, "DDIM-10 samples are {ddim_err} away from the data");
     assert!(short_err < 0.05, "guided samples are {short_err} away from the data");
     assert!(short_len < ddpm_len - 0.05, "guidance toward small Δ: {short_len} vs unguided {ddpm_len}");

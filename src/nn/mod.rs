@@ -11,6 +11,55 @@
 //! - [`dtamp`]: the unified DTAMP loss and the encode / plan / act API.
 //! - [`gru`], [`dml`], [`lmp`]: the Play-LMP skill model.
 //! - [`trainer`], [`grads`], [`rng`], [`device`], [`bench`]: plumbing.
+//!
+//! # Set-up
+//! `bash tools/setup_torch.sh` installs libtorch (the PyPI `torch==2.9.0` wheel) into
+//! `.native/venv`; `.cargo/config.toml` points torch-sys at it and `build.rs` adds its `lib/` to the
+//! rpath, so `cargo build` needs no environment variable. The same build runs on CUDA
+//! (`DeviceSpec::Cuda`, `--device cuda:N`) where a GPU exists.
+//!
+//! # Using the API
+//! - Training: `dtamp_trainer(Dtamp::new(&cfg, &DeviceSpec::Cpu.autodiff()))`, then
+//!   `trainer.step(&DtampBatch, &mut rng)` per update (the first `dtamp.warmup_updates` are BC-only);
+//!   `lmp_trainer(Lmp::new(..), eps)` likewise with [`LmpBatch`]. Save with `Module::save_file`
+//!   and `Trainer::save_optimizer`; load with `Module::load_file` and `Trainer::load_optimizer`.
+//! - Inference: take `model.valid()` (no autodiff), then `encode` (s → g), `plan(g_0, g_goal)` →
+//!   milestones g_1..g_{H−1} (DDPM, DDIM-k or eq. 10; optional Δ guidance), `control` (g(s) and
+//!   the skill z = π(s, g^a) in one pass), `Lmp::skill_mean` (skill labelling) and
+//!   `SkillDecoder::step` (one action per control step, carrying the GRU state).
+//! - All randomness (noise, dropout of the Δ condition, negatives) comes from the caller's `Rng`.
+//!   Weight initialisation uses libtorch's generator (`Device::seed`).
+//!
+//! # Paper ↔ code switches (reference §7); the code's behaviour is the default
+//! | difference | key | default (code) | alternative |
+//! |---|---|---|---|
+//! | critic negatives | `dtamp.negatives` | `nearest` in-batch code | `shuffled` (D4RL code; ≈ paper's uniform s⁻) |
+//! | reverse process | `planner.sampler` | `ddpm` | `paper_eq10`; `ddim` (ours) |
+//! | sampling temperature | `planner.noise_scale` | 0.5 | 1.0 (textbook) |
+//! | Δ guidance (eq. 13) | `unet.delta_condition`, `planner.guidance` | off | on, β = 0.5, Δ_target = 0.5 Δ_max |
+//! | critic heads | `critic.n_critics` | 4 | 5 (paper) |
+//! | DML bins | `lmp.num_classes` | 10 | 256 (TACO-RL) |
+//! | N, lr, λ̃, grad clip | `diffusion.steps`, `dtamp.lr`, `dtamp.rl_coeff`, `dtamp.grad_clip` | per config | |
+//!
+//! `cpu.toml` departs from the code defaults where it helps short CPU runs, and says so: Δ
+//! conditioning on (so guidance can be switched on at planning time) and `planner.clip_x0 = 1`.
+//!
+//! # Deviations from the reference
+//! - The encoders' unused stochastic variant (`kl_coeff > 0`) is not ported.
+//! - The GRU sequence loop is our own ([`gru::gru_sequence`]) on the parameters of Burn's `Gru`
+//!   (same equations; a unit test checks equality with `Gru::forward`).
+//! - GRU weights start U(±1/√h) as in PyTorch; linear and conv layers use Burn's default
+//!   Kaiming-uniform with bound 1/√fan_in, PyTorch's default distribution (not its draws).
+//! - Perceptions are evaluated once per frame and shared by the losses (the code runs them twice on
+//!   the same frames; identical values since there is no dropout or batch norm).
+//!
+//! # Performance notes (2-core CPU)
+//! - libtorch's OpenMP threads must not spin on a shared machine: `.cargo/config.toml` sets
+//!   `OMP_WAIT_POLICY=PASSIVE` for `cargo run`/`cargo test` (set it yourself for a bare binary);
+//!   with spinning, 2 threads ran up to 20× slower whenever another process was busy. The tests use
+//!   one libtorch thread ([`device::set_cpu_threads`]).
+//! - Sampling without x̂_0 clipping is fragile for an under-trained ε_θ: the cosine schedule's
+//!   β_{N−1} = 0.999 multiplies ε̂ errors by 1/√α_{N−1} ≈ 32 in the first reverse step.
 
 pub mod actor;
 pub mod bench;
