@@ -103,6 +103,11 @@ pub enum BenchWhat {
         #[command(flatten)]
         config: ConfigArg,
     },
+    /// Neural modules: DTAMP/LMP update, DDPM vs DDIM planning and control-step latency.
+    Nn {
+        #[command(flatten)]
+        args: crate::nn::bench::NnBenchArgs,
+    },
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -120,6 +125,10 @@ pub fn run(cli: Cli) -> Result<()> {
             BenchWhat::Collect { frames, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
                 crate::bench::bench_collect(&cfg, frames)
+            }
+            BenchWhat::Nn { args } => {
+                print!("{}", crate::nn::bench::markdown(&crate::nn::bench::run(&args)?));
+                Ok(())
             }
         },
     }

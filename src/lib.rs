@@ -7,6 +7,7 @@ pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod data;
+pub mod nn;
 pub mod play;
 pub mod sim;
 pub mod train;

@@ -45,3 +45,6 @@ PY
   mv "$mujoco_dir.tmp" "$mujoco_dir"
 fi
 log "native pieces ready ($mujoco_dir)"
+
+# libtorch for the neural networks (Burn's tch backend).
+bash "$root/tools/setup_torch.sh"

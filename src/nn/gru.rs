@@ -1,0 +1,154 @@
+//! Stacked (optionally bidirectional) GRUs built from Burn's single-layer `Gru` (PyTorch's
+//! `reset_after` formulation). Weights start U(±1/√hidden) like PyTorch's `nn.GRU`.
+//! The backward direction runs a second GRU on the time-reversed sequence and re-reverses its
+//! outputs; layer l + 1 reads the concatenation of both directions of layer l.
+//!
+//! The sequence loop ([`gru_sequence`]) evaluates Burn's `Gru` equations on its parameters with
+//! the three gates fused: one matmul for all T input projections and one hidden matmul per step
+//! (Burn's own loop does six matmuls and a full-tensor `slice_assign` per step, ~1.5× slower here).
+
+use burn::nn::{Gru, GruConfig, Initializer, Linear};
+use burn::prelude::*;
+use burn::tensor::activation::sigmoid;
+
+/// The three gates' affine maps (update, reset, new) side by side: v ↦ [z | r | n], (·, 3H).
+/// Fused into one matmul by concatenating the weights, which copies them: worth it over a sequence,
+/// not for a single step (acting), which keeps the three products.
+struct Affine3 {
+    fused: Option<(Tensor<2>, Option<Tensor<1>>)>,
+    parts: [Linear; 3],
+}
+
+impl Affine3 {
+    fn new(parts: [&Linear; 3], fuse: bool) -> Self {
+        let fused = fuse.then(|| {
+            let w = Tensor::cat(parts.iter().map(|l| l.weight.val()).collect(), 1);
+            let b = parts.iter().map(|l| l.bias.as_ref().map(|p| p.val())).collect::<Option<Vec<_>>>();
+            (w, b.map(|b| Tensor::cat(b, 0)))
+        });
+        Affine3 { fused, parts: parts.map(|l| l.clone()) }
+    }
+
+    fn forward(&self, v: Tensor<2>) -> Tensor<2> {
+        match &self.fused {
+            Some((w, b)) => {
+                let y = v.matmul(w.clone());
+                match b {
+                    Some(b) => y + b.clone().unsqueeze_dim(0),
+                    None => y,
+                }
+            }
+            None => Tensor::cat(self.parts.iter().map(|l| l.forward(v.clone())).collect(), 1),
+        }
+    }
+}
+
+/// Burn's `Gru::forward` (reset_after, sigmoid gates, tanh candidate, no clip) over x (B, T, d_in)
+/// from h_0 (zeros if `None`): r, z = σ(W_{ir,iz} x + b + W_{hr,hz} h + b),
+/// n = tanh(W_in x + b_in + r ⊙ (W_hn h + b_hn)), h' = (1 − z) ⊙ n + z ⊙ h. Returns (B, T, hidden).
+pub fn gru_sequence(gru: &Gru, x: Tensor<3>, h0: Option<Tensor<2>>) -> Tensor<3> {
+    debug_assert!(gru.reset_after && gru.clip.is_none());
+    let [b, t, d] = x.dims();
+    let h = gru.d_hidden;
+    let gates = [&gru.update_gate, &gru.reset_gate, &gru.new_gate];
+    let input = Affine3::new(gates.map(|g| &g.input_transform), t > 1);
+    let hidden = Affine3::new(gates.map(|g| &g.hidden_transform), t > 1);
+    let xp = input.forward(x.reshape([b * t, d])).reshape([b, t, 3 * h]);
+    let mut state = h0.unwrap_or_else(|| Tensor::zeros([b, h], &xp.device()));
+    let mut outs = Vec::with_capacity(t);
+    for s in 0..t {
+        let xs = xp.clone().narrow(1, s, 1).reshape([b, 3 * h]);
+        let hp = hidden.forward(state.clone());
+        let zr = sigmoid(xs.clone().narrow(1, 0, 2 * h) + hp.clone().narrow(1, 0, 2 * h));
+        let (z, r) = (zr.clone().narrow(1, 0, h), zr.narrow(1, h, h));
+        let n = (xs.narrow(1, 2 * h, h) + r * hp.narrow(1, 2 * h, h)).tanh();
+        state = n.clone() + z * (state - n);
+        outs.push(state.clone());
+    }
+    Tensor::stack(outs, 1)
+}
+
+#[derive(Module, Debug)]
+pub struct StackedGru {
+    fwd: Vec<Gru>,
+    /// Empty when unidirectional.
+    bwd: Vec<Gru>,
+    hidden: usize,
+}
+
+fn gru(d_in: usize, hidden: usize, device: &Device) -> Gru {
+    let k = 1.0 / (hidden as f64).sqrt();
+    GruConfig::new(d_in, hidden, true).with_initializer(Initializer::Uniform { min: -k, max: k }).init(device)
+}
+
+impl StackedGru {
+    pub fn new(d_in: usize, hidden: usize, layers: usize, bidirectional: bool, device: &Device) -> StackedGru {
+        let dirs = if bidirectional { 2 } else { 1 };
+        let input = |l: usize| if l == 0 { d_in } else { dirs * hidden };
+        StackedGru {
+            fwd: (0..layers).map(|l| gru(input(l), hidden, device)).collect(),
+            bwd: if bidirectional { (0..layers).map(|l| gru(input(l), hidden, device)).collect() } else { vec![] },
+            hidden,
+        }
+    }
+
+    pub fn hidden(&self) -> usize {
+        self.hidden
+    }
+
+    pub fn layers(&self) -> usize {
+        self.fwd.len()
+    }
+
+    /// Unidirectional pass over x (B, T, d_in) from per-layer initial states (zeros if `None`).
+    /// Returns the last layer's outputs (B, T, hidden) and every layer's final state.
+    pub fn forward(&self, x: Tensor<3>, state: Option<&[Tensor<2>]>) -> (Tensor<3>, Vec<Tensor<2>>) {
+        assert!(self.bwd.is_empty(), "StackedGru::forward on a bidirectional GRU");
+        let [_, t, _] = x.dims();
+        let mut h = x;
+        let mut finals = Vec::with_capacity(self.fwd.len());
+        for (l, layer) in self.fwd.iter().enumerate() {
+            h = gru_sequence(layer, h, state.map(|s| s[l].clone()));
+            finals.push(h.clone().narrow(1, t - 1, 1).squeeze_dim(1));
+        }
+        (h, finals)
+    }
+
+    /// Bidirectional pass: the last layer's forward and backward outputs (B, T, hidden) each, both
+    /// in the original time order.
+    pub fn forward_bidirectional(&self, x: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
+        assert_eq!(self.bwd.len(), self.fwd.len(), "StackedGru::forward_bidirectional on a unidirectional GRU");
+        let mut h = x;
+        let mut out = None;
+        for (f, b) in self.fwd.iter().zip(&self.bwd) {
+            let of = gru_sequence(f, h.clone(), None);
+            let ob = gru_sequence(b, h.flip([1]), None).flip([1]);
+            h = Tensor::cat(vec![of.clone(), ob.clone()], 2);
+            out = Some((of, ob));
+        }
+        out.expect("at least one layer")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::device::DeviceSpec;
+    use crate::nn::rng::gaussian_like;
+    use rand::SeedableRng;
+
+    #[test]
+    fn fused_sequence_equals_burns_gru() {
+        let device = DeviceSpec::Cpu.device();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let g = gru(5, 7, &device);
+        let x = gaussian_like([3, 4, 5], &device, &mut r);
+        let h0 = gaussian_like([3, 7], &device, &mut r);
+        for (x, init) in [(x.clone(), None), (x.clone(), Some(h0.clone())), (x.narrow(1, 0, 1), Some(h0))] {
+            let want = g.forward(x.clone(), init.clone());
+            let got = gru_sequence(&g, x, init);
+            let diff = (want - got).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-5, "max |Δ| = {diff}");
+        }
+    }
+}
