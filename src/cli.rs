@@ -16,6 +16,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// The whole pipeline: collect play data if missing, pretrain Play-LMP, label skills, train DTAMP.
+    CalvinTrain(TrainArgs),
     /// Reset the scene, run a few scripted moves and write both cameras' PNGs.
     Render(RenderArgs),
     /// Collect scripted play data into an HDF5 dataset folder (crash-safe, resumable).
@@ -43,6 +45,26 @@ pub struct RenderArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub config: ConfigArg,
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Runs folder (the run is written to OUT/<train.run>/).
+    #[arg(long, default_value = "runs")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// DTAMP updates (default: train.dtamp_steps).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Continue from the run's last valid checkpoints (and an unfinished collection).
+    #[arg(long)]
+    pub resume: bool,
 }
 
 #[derive(Args, Debug)]
@@ -112,6 +134,7 @@ pub enum BenchWhat {
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::CalvinTrain(a) => calvin_train(&a),
         Command::Render(a) => render(&a),
         Command::Skills(a) => skills(&a),
         Command::Collect(a) => collect(&a),
@@ -140,6 +163,35 @@ pub fn write_png(path: &Path, size: u32, rgb: &[u8]) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
     img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn calvin_train(a: &TrainArgs) -> Result<()> {
+    let cfg = Config::load_or_default(a.config.config.as_deref())?;
+    let spec: crate::nn::device::DeviceSpec = a.device.parse()?;
+    crate::train::pipeline::nn_config(&cfg)?;
+    let opts = crate::train::pipeline::TrainOpts {
+        out: a.out.clone(),
+        seed: a.seed,
+        device: spec.device(),
+        steps: a.steps,
+        resume: a.resume,
+        show_progress: true,
+    };
+    let s = crate::train::pipeline::calvin_train(&cfg, &opts)?;
+    println!(
+        "run {}: LMP loss {:.4} → {:.4}, DTAMP loss {:.4} → {:.4}; data {:.0} s, LMP {:.0} s, labels {:.0} s, DTAMP {:.0} s (data wait {:.1} %)",
+        s.run_dir.display(),
+        s.lmp_first_last.0,
+        s.lmp_first_last.1,
+        s.dtamp_first_last.0,
+        s.dtamp_first_last.1,
+        s.seconds[0],
+        s.seconds[1],
+        s.seconds[2],
+        s.seconds[3],
+        100.0 * s.wait_fraction
+    );
     Ok(())
 }
 

@@ -24,6 +24,32 @@ pub struct Config {
     pub sim: SimConfig,
     pub render: RenderConfig,
     pub collect: CollectConfig,
+    pub train: TrainConfig,
+}
+
+/// The training pipeline (`[train]`).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Run name: the run is written to `<--out>/<run>/`.
+    pub run: String,
+    /// Dataset folder (collected with `[collect]` if it holds no finished dataset).
+    pub dataset: String,
+    /// Network configuration: "cpu", "paper", "tiny" (embedded configs/nn/*.toml) or a TOML path.
+    pub nn: String,
+    /// Play-LMP pretraining updates.
+    pub lmp_steps: usize,
+    /// DTAMP unified-training updates (`--steps` overrides).
+    pub dtamp_steps: usize,
+    /// Updates between checkpoints (a crash loses at most this many).
+    pub checkpoint_every: usize,
+    /// Updates between log lines / metrics records.
+    pub log_every: usize,
+    pub keep_checkpoints: usize,
+    /// Batches prepared ahead of the trainer.
+    pub prefetch: usize,
+    /// Windows per forward pass when labelling skills.
+    pub label_batch: usize,
 }
 
 /// Play-data collection (`[collect]`).

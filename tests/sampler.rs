@@ -69,7 +69,7 @@ fn dtamp_sequences_respect_delta_bounds_and_episode_limits() {
 #[test]
 fn skills_are_looked_up_for_length_delta() {
     let d = Arc::new(data(&[300], 8));
-    let mut table = SkillTable::zeros(300, 8, 16);
+    let mut table = SkillTable::zeros(300, 8, 16, 16);
     for f in 0..300 {
         for l in 8..=16 {
             let mut z = [0f32; 16];

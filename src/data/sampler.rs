@@ -88,23 +88,30 @@ impl PlayData {
 pub struct SkillTable {
     pub min_len: usize,
     pub max_len: usize,
-    /// frames × (max_len − min_len + 1) × 16.
+    /// Skill dimension (16 in the reference).
+    pub dim: usize,
+    /// frames × (max_len − min_len + 1) × dim.
     pub z: Vec<f32>,
 }
 
 impl SkillTable {
-    pub fn zeros(frames: usize, min_len: usize, max_len: usize) -> SkillTable {
-        SkillTable { min_len, max_len, z: vec![0.0; frames * (max_len - min_len + 1) * SKILL_DIM] }
+    pub fn zeros(frames: usize, min_len: usize, max_len: usize, dim: usize) -> SkillTable {
+        SkillTable { min_len, max_len, dim, z: vec![0.0; frames * (max_len - min_len + 1) * dim] }
+    }
+
+    fn offset(&self, frame: usize, len: usize) -> usize {
+        (frame * (self.max_len - self.min_len + 1) + (len - self.min_len)) * self.dim
     }
 
     pub fn get(&self, frame: usize, len: usize) -> &[f32] {
-        let k = (frame * (self.max_len - self.min_len + 1) + (len - self.min_len)) * SKILL_DIM;
-        &self.z[k..k + SKILL_DIM]
+        let k = self.offset(frame, len);
+        &self.z[k..k + self.dim]
     }
 
     pub fn set(&mut self, frame: usize, len: usize, z: &[f32]) {
-        let k = (frame * (self.max_len - self.min_len + 1) + (len - self.min_len)) * SKILL_DIM;
-        self.z[k..k + SKILL_DIM].copy_from_slice(z);
+        let k = self.offset(frame, len);
+        let d = self.dim;
+        self.z[k..k + d].copy_from_slice(z);
     }
 }
 
@@ -244,7 +251,7 @@ impl Sampler {
         }
         let (adim, acts) = match actions {
             ActionSource::Skills(table) => (
-                SKILL_DIM,
+                table.dim,
                 frames.iter().enumerate().flat_map(|(i, &f)| table.get(f, delta[i / h]).to_vec()).collect::<Vec<f32>>(),
             ),
             ActionSource::Raw => (7, frames.iter().flat_map(|&f| self.data.rel_actions[f]).collect()),
@@ -303,6 +310,27 @@ impl Sampler {
         };
         let (goal, _) = self.observations(&goals, &goal_draws, 1, false);
         LmpBatch { b, t: tmax, obs, goal, actions, len: lens }
+    }
+
+    /// Unaugmented, padded windows `[f, f + ℓ)` for skill labelling: observations
+    /// (B × T × obs) and actions (B × T × 7), padded exactly like `next_lmp`.
+    pub fn lmp_windows(&self, windows: &[(usize, usize)]) -> (Vec<f32>, Vec<f32>) {
+        let tmax = self.cfg.lmp_max_len;
+        let mut frames = Vec::with_capacity(windows.len() * tmax);
+        let mut actions = Vec::with_capacity(windows.len() * tmax * 7);
+        for &(f, l) in windows {
+            for i in 0..tmax {
+                frames.push(if i < l { f + i } else { f + l });
+                let mut a = self.data.rel_actions[f + i.min(l - 1)];
+                if i >= l {
+                    a[..6].fill(0.0);
+                }
+                actions.extend_from_slice(&a);
+            }
+        }
+        let draws = vec![Draw::IDENTITY; frames.len()];
+        let (obs, _) = self.observations(&frames, &draws, tmax, false);
+        (obs, actions)
     }
 
     /// Augmentation draws for B × T images: one per time slot shared by the batch (reference), or

@@ -79,3 +79,8 @@ mod tests {
         }
     }
 }
+
+/// Seeds libtorch's global generator (weight initialisation), so that a run is reproducible.
+pub fn manual_seed(seed: u64) {
+    tch::manual_seed(seed as i64);
+}

@@ -1,0 +1,443 @@
+//! `calvin-train`: play data (collected if missing) → Play-LMP pretraining → skill labelling →
+//! DTAMP unified training, with checkpoints, `--resume`, metrics and loss curves.
+//!
+//! Each stage checkpoints every `train.checkpoint_every` updates (model, optimiser, step; the
+//! sampler's whole state is its batch counter = the step). The model's random draws at update k come
+//! from a generator seeded with (seed, stage, k), so a resumed stage sees exactly the batches and
+//! draws of an uninterrupted one.
+
+use super::checkpoint;
+use super::metrics::{MetricsLog, plot_losses};
+use crate::config::Config;
+use crate::data::augment::AugmentConfig;
+use crate::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
+use crate::data::store::{Dataset, META_FILE, read_episode};
+use crate::nn::config::{NnConfig, ObsMode};
+use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
+use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
+use crate::nn::perception::Obs;
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Options from the command line.
+#[derive(Debug, Clone)]
+pub struct TrainOpts {
+    /// Runs folder; the run goes to `out/<train.run>`.
+    pub out: PathBuf,
+    pub seed: u64,
+    pub device: Device,
+    /// Overrides `train.dtamp_steps`.
+    pub steps: Option<usize>,
+    pub resume: bool,
+    pub show_progress: bool,
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub run_dir: PathBuf,
+    pub lmp_first_last: (f64, f64),
+    pub dtamp_first_last: (f64, f64),
+    pub seconds: [f64; 4],
+    pub wait_fraction: f64,
+}
+
+/// The networks' configuration named by `train.nn`: an embedded one or a TOML file.
+pub fn nn_config(cfg: &Config) -> Result<NnConfig> {
+    Ok(match cfg.train.nn.as_str() {
+        "cpu" => NnConfig::cpu(),
+        "paper" => NnConfig::paper(),
+        "tiny" => NnConfig::tiny(),
+        path => NnConfig::load(Path::new(path)).with_context(|| format!("train.nn = {path:?}"))?,
+    })
+}
+
+fn step_rng(seed: u64, stage: u64, step: usize) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed ^ (stage << 56));
+    r.set_stream(step as u64);
+    r
+}
+
+fn obs_tensor(v: Vec<f32>, b: usize, t: usize, nn: &NnConfig, device: &Device) -> Obs {
+    match nn.obs {
+        ObsMode::Rgb => {
+            let s = nn.image_size;
+            Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, t, 3, s, s]), device))
+        }
+        ObsMode::State => Obs::State(Tensor::from_data(TensorData::new(v, [b, t, STATE_DIM]), device)),
+    }
+}
+
+/// The sampler settings for the networks' configuration.
+pub fn sampler_config(nn: &NnConfig, batch: usize) -> SamplerConfig {
+    SamplerConfig {
+        batch,
+        horizon: nn.diffusion.horizon,
+        // Δ is the length of the skill that reaches the next milestone, so it cannot exceed the
+        // LMP window (reference: Δ ∈ [8, 16] = the skill lengths).
+        min_interval: 8.min(nn.diffusion.delta_max.min(nn.lmp.window)),
+        max_interval: nn.diffusion.delta_max.min(nn.lmp.window),
+        lmp_min_len: 8.min(nn.lmp.window),
+        lmp_max_len: nn.lmp.window,
+        augment: if nn.obs == ObsMode::Rgb {
+            AugmentConfig::reference(nn.image_size as u32)
+        } else {
+            AugmentConfig::NONE
+        },
+        per_sample: false,
+        rgb: nn.obs == ObsMode::Rgb,
+    }
+}
+
+/// Runs the whole pipeline.
+pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
+    let nn = nn_config(cfg)?;
+    let t = &cfg.train;
+    let run_dir = opts.out.join(&t.run);
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let mut seconds = [0.0; 4];
+
+    // 1. Data.
+    let t0 = Instant::now();
+    let data_dir = PathBuf::from(&t.dataset);
+    if !data_dir.join(META_FILE).exists() {
+        let partial =
+            data_dir.exists() && std::fs::read_dir(&data_dir).map(|mut d| d.next().is_some()).unwrap_or(false);
+        println!("no dataset in {}: collecting {} frames", data_dir.display(), cfg.collect.frames);
+        crate::play::collect::collect(
+            cfg,
+            &data_dir,
+            cfg.collect.frames,
+            cfg.collect.workers,
+            opts.seed,
+            partial,
+            opts.show_progress,
+        )?;
+    }
+    let ds = Dataset::open(&data_dir)?;
+    if nn.obs == ObsMode::Rgb && ds.meta.static_size as usize != nn.image_size {
+        bail!(
+            "{}: images are {} px but the networks expect image_size = {} ({}); collect with collect.static_size = {}",
+            data_dir.display(),
+            ds.meta.static_size,
+            nn.image_size,
+            t.nn,
+            nn.image_size
+        );
+    }
+    let mut eps = Vec::new();
+    for e in ds.meta.episodes.iter().filter(|e| !e.validation) {
+        eps.push(read_episode(&data_dir, e.index)?);
+    }
+    let data = Arc::new(PlayData::from_episodes(&eps));
+    drop(eps);
+    seconds[0] = t0.elapsed().as_secs_f64();
+    std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
+    let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
+
+    // 2. Play-LMP pretraining.
+    let t1 = Instant::now();
+    let (lmp, lmp_fl) = train_lmp(cfg, &nn, &data, &run_dir, opts, &mut metrics)?;
+    seconds[1] = t1.elapsed().as_secs_f64();
+
+    // 3. Skill labels (stored beside the dataset, reused when present).
+    let t2 = Instant::now();
+    let skills_path = data_dir.join(format!("skills-{}.bin", t.run));
+    let skills = match load_skills(&skills_path, data.frames()) {
+        Some(s) if opts.resume => s,
+        _ => {
+            let s = label_skills(&lmp, &nn, &data, t.label_batch, opts)?;
+            save_skills(&skills_path, &s)?;
+            s
+        }
+    };
+    seconds[2] = t2.elapsed().as_secs_f64();
+
+    // 4. DTAMP.
+    let t3 = Instant::now();
+    let (dtamp, dtamp_fl, wait) = train_dtamp(cfg, &nn, &data, Arc::new(skills), &run_dir, opts, &mut metrics)?;
+    seconds[3] = t3.elapsed().as_secs_f64();
+
+    plot_losses(&run_dir.join("metrics.jsonl"), &run_dir)?;
+    reconstruction_grid(&dtamp, &nn, &data, &run_dir.join("reconstructions.png"))?;
+    std::fs::write(
+        run_dir.join("timing.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "data_s": seconds[0], "lmp_s": seconds[1], "label_s": seconds[2], "dtamp_s": seconds[3],
+            "dtamp_wait_fraction": wait,
+        }))?,
+    )?;
+    Ok(TrainSummary { run_dir, lmp_first_last: lmp_fl, dtamp_first_last: dtamp_fl, seconds, wait_fraction: wait })
+}
+
+fn resume_point<T>(dir: &Path, resume: bool, load: impl FnOnce(&Path) -> Result<T>) -> Result<Option<(usize, T)>> {
+    if !resume {
+        return Ok(None);
+    }
+    match checkpoint::latest_valid(dir, |w| eprintln!("warning: {w}")) {
+        Some((step, path)) => Ok(Some((step as usize, load(&path)?))),
+        None => Ok(None),
+    }
+}
+
+#[allow(clippy::type_complexity)]
+fn train_lmp(
+    cfg: &Config,
+    nn: &NnConfig,
+    data: &Arc<PlayData>,
+    run_dir: &Path,
+    opts: &TrainOpts,
+    metrics: &mut MetricsLog,
+) -> Result<(Lmp, (f64, f64))> {
+    let steps = cfg.train.lmp_steps;
+    let dev = opts.device.clone().autodiff();
+    let ckpt_dir = run_dir.join("checkpoints/lmp");
+    crate::nn::device::manual_seed(opts.seed ^ 0x1);
+    let mut trainer = lmp_trainer(Lmp::new(nn, &dev), nn.dtamp.adam_eps);
+    let mut start = 0;
+    if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
+        let model = Lmp::new(nn, &dev)
+            .try_load_file(p.join("model.bpk"))
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", p.join("model.bpk").display()))?;
+        let mut tr = lmp_trainer(model, nn.dtamp.adam_eps).load_optimizer(&p.join("optim.bpk"))?;
+        tr.updates = 0;
+        Ok(tr)
+    })? {
+        start = step;
+        trainer = tr;
+        trainer.updates = step;
+    }
+    let mut sampler = Sampler::new(Arc::clone(data), sampler_config(nn, nn.lmp.batch_size), opts.seed ^ 0x11)?;
+    sampler.counter = start as u64;
+    let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_lmp());
+    let bar = crate::cli::progress_bar(steps as u64, opts.show_progress, "lmp");
+    bar.set_position(start as u64);
+    let (mut first, mut last) = (f64::NAN, f64::NAN);
+    for step in start..steps {
+        let b = pf.next_batch();
+        let batch = LmpBatch {
+            obs: obs_tensor(b.obs, b.b, b.t, nn, &dev),
+            actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.t, 7]), &dev),
+            goal: obs_tensor(b.goal, b.b, 1, nn, &dev),
+        };
+        let mut rng = step_rng(opts.seed, 1, step);
+        crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 3, step)));
+        let v = trainer.step(&batch, &mut rng).with_context(|| format!("LMP stage, update {step}"))?;
+        let total = v.get("total").unwrap_or(f64::NAN);
+        if first.is_nan() {
+            first = total;
+        }
+        last = total;
+        bar.inc(1);
+        bar.set_message(format!("{v}"));
+        if (step + 1) % cfg.train.log_every == 0 || step + 1 == steps {
+            metrics.log("lmp", step as u64 + 1, &v.0)?;
+            if !opts.show_progress {
+                println!("lmp {:>6}/{steps} {v}", step + 1);
+            }
+        }
+        if (step + 1) % cfg.train.checkpoint_every == 0 || step + 1 == steps {
+            checkpoint::save(&ckpt_dir, step as u64 + 1, cfg.train.keep_checkpoints, |d| {
+                trainer
+                    .model
+                    .clone()
+                    .save_file(d.join("model.bpk"))
+                    .map_err(|e| anyhow::anyhow!("saving the LMP: {e:?}"))?;
+                trainer.save_optimizer(&d.join("optim.bpk"))
+            })?;
+        }
+    }
+    bar.finish_and_clear();
+    Ok((trainer.model, (first, last)))
+}
+
+/// Labels every frame f and length ℓ ∈ [8, 16] (ℓ < L − f) with the recognition network's
+/// posterior mean tanh(μ) of the padded window [f, f + ℓ).
+pub fn label_skills(
+    lmp: &Lmp,
+    nn: &NnConfig,
+    data: &Arc<PlayData>,
+    batch: usize,
+    opts: &TrainOpts,
+) -> Result<SkillTable> {
+    let (lo, hi) = (8.min(nn.lmp.window), nn.lmp.window);
+    let mut table = SkillTable::zeros(data.frames(), lo, hi, nn.lmp.skill_dim);
+    let windows: Vec<(usize, usize)> = data
+        .episodes
+        .iter()
+        .flat_map(|&(start, len)| {
+            (0..len).flat_map(move |f| (lo..=hi).filter(move |&l| f + l < len).map(move |l| (start + f, l)))
+        })
+        .collect();
+    let sampler = Sampler::new(Arc::clone(data), sampler_config(nn, batch), 0)?;
+    let dev = opts.device.clone().autodiff();
+    let model = lmp;
+    let bar = crate::cli::progress_bar(windows.len() as u64, opts.show_progress, "label");
+    for chunk in windows.chunks(batch.max(1)) {
+        let (obs, acts) = sampler.lmp_windows(chunk);
+        let b = chunk.len();
+        let z = model
+            .skill_mean(&obs_tensor(obs, b, hi, nn, &dev), Tensor::from_data(TensorData::new(acts, [b, hi, 7]), &dev));
+        let z: Vec<f32> = z.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading skills: {e:?}"))?;
+        let d = z.len() / b;
+        for (k, &(f, l)) in chunk.iter().enumerate() {
+            table.set(f, l, &z[k * d..(k + 1) * d]);
+        }
+        bar.inc(b as u64);
+    }
+    bar.finish_and_clear();
+    Ok(table)
+}
+
+fn save_skills(path: &Path, s: &SkillTable) -> Result<()> {
+    let mut bytes = Vec::with_capacity(24 + s.z.len() * 4);
+    bytes.extend_from_slice(&(s.min_len as u64).to_le_bytes());
+    bytes.extend_from_slice(&(s.max_len as u64).to_le_bytes());
+    bytes.extend_from_slice(&(s.dim as u64).to_le_bytes());
+    for v in &s.z {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let tmp = path.with_extension("bin.tmp");
+    std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn load_skills(path: &Path, frames: usize) -> Option<SkillTable> {
+    let b = std::fs::read(path).ok()?;
+    let min_len = u64::from_le_bytes(b.get(0..8)?.try_into().ok()?) as usize;
+    let max_len = u64::from_le_bytes(b.get(8..16)?.try_into().ok()?) as usize;
+    let dim = u64::from_le_bytes(b.get(16..24)?.try_into().ok()?) as usize;
+    let z: Vec<f32> = b[24..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    (max_len >= min_len && z.len() == frames * (max_len - min_len + 1) * dim).then_some(SkillTable {
+        min_len,
+        max_len,
+        dim,
+        z,
+    })
+}
+
+fn train_dtamp(
+    cfg: &Config,
+    nn: &NnConfig,
+    data: &Arc<PlayData>,
+    skills: Arc<SkillTable>,
+    run_dir: &Path,
+    opts: &TrainOpts,
+    metrics: &mut MetricsLog,
+) -> Result<(Dtamp, (f64, f64), f64)> {
+    let steps = opts.steps.unwrap_or(cfg.train.dtamp_steps);
+    let dev = opts.device.clone().autodiff();
+    let ckpt_dir = run_dir.join("checkpoints/dtamp");
+    crate::nn::device::manual_seed(opts.seed ^ 0x2);
+    let mut trainer = dtamp_trainer(Dtamp::new(nn, &dev));
+    let mut start = 0;
+    if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
+        let model = Dtamp::new(nn, &dev)
+            .try_load_file(p.join("model.bpk"))
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", p.join("model.bpk").display()))?;
+        dtamp_trainer(model).load_optimizer(&p.join("optim.bpk"))
+    })? {
+        start = step;
+        trainer = tr;
+        trainer.updates = step;
+    }
+    let mut sampler = Sampler::new(Arc::clone(data), sampler_config(nn, nn.dtamp.batch_size), opts.seed ^ 0x22)?;
+    sampler.counter = start as u64;
+    let source = ActionSource::Skills(skills);
+    let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_dtamp(&source));
+    let bar = crate::cli::progress_bar(steps as u64, opts.show_progress, "dtamp");
+    bar.set_position(start as u64);
+    let (mut first, mut last) = (f64::NAN, f64::NAN);
+    let delta_max = nn.diffusion.delta_max as f32;
+    for step in start..steps {
+        let b = pf.next_batch();
+        let batch = DtampBatch {
+            obs: obs_tensor(b.obs, b.b, b.h, nn, &dev),
+            target: (nn.obs == ObsMode::Rgb).then(|| {
+                Tensor::from_data(TensorData::new(b.target, [b.b, b.h, 3, nn.image_size, nn.image_size]), &dev)
+            }),
+            actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.h, b.action_dim]), &dev),
+            delta: Some(Tensor::from_data(
+                TensorData::new(b.delta.iter().map(|&d| d as f32 / delta_max).collect::<Vec<f32>>(), [b.b]),
+                &dev,
+            )),
+        };
+        let mut rng = step_rng(opts.seed, 2, step);
+        crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 4, step)));
+        let v = trainer.step(&batch, &mut rng).with_context(|| format!("DTAMP stage, update {step}"))?;
+        let total = v.get("total").unwrap_or(f64::NAN);
+        if first.is_nan() {
+            first = total;
+        }
+        last = total;
+        bar.inc(1);
+        bar.set_message(format!("{v}"));
+        if (step + 1) % cfg.train.log_every == 0 || step + 1 == steps {
+            let mut vals = v.0.clone();
+            vals.push(("wait_fraction", pf.wait_fraction()));
+            metrics.log("dtamp", step as u64 + 1, &vals)?;
+            if !opts.show_progress {
+                println!("dtamp {:>6}/{steps} {v} (data wait {:.1} %)", step + 1, 100.0 * pf.wait_fraction());
+            }
+        }
+        if (step + 1) % cfg.train.checkpoint_every == 0 || step + 1 == steps {
+            checkpoint::save(&ckpt_dir, step as u64 + 1, cfg.train.keep_checkpoints, |d| {
+                trainer
+                    .model
+                    .clone()
+                    .save_file(d.join("model.bpk"))
+                    .map_err(|e| anyhow::anyhow!("saving DTAMP: {e:?}"))?;
+                trainer.save_optimizer(&d.join("optim.bpk"))
+            })?;
+        }
+    }
+    bar.finish_and_clear();
+    let wait = pf.wait_fraction();
+    Ok((trainer.model, (first, last), wait))
+}
+
+/// A PNG grid: 8 training frames (top) and their decodings Dec(g) (bottom); rgb mode only.
+fn reconstruction_grid(model: &Dtamp, nn: &NnConfig, data: &Arc<PlayData>, path: &Path) -> Result<()> {
+    if nn.obs != ObsMode::Rgb {
+        return Ok(());
+    }
+    let s = nn.image_size;
+    let n = 8.min(data.frames());
+    let step = (data.frames() / n.max(1)).max(1);
+    let frames: Vec<usize> = (0..n).map(|i| i * step).collect();
+    let mut v = vec![0f32; n * 3 * s * s];
+    for (i, &f) in frames.iter().enumerate() {
+        crate::data::augment::normalize_chw(data.image(f), s, &mut v[i * 3 * s * s..(i + 1) * 3 * s * s]);
+    }
+    let dev = model.devices().first().cloned().context("model has no device")?;
+    let obs = obs_tensor(v.clone(), n, 1, nn, &dev);
+    let g = model.encode(&obs);
+    let [b, t, d] = g.dims();
+    let Some(dec) = model.decode(g.reshape([b * t, d])) else { return Ok(()) };
+    let rec: Vec<f32> = dec.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("decoder output: {e:?}"))?;
+    let mut img = image::RgbImage::new((n * s) as u32, (2 * s) as u32);
+    for i in 0..n {
+        for (row, src) in [(0usize, &v), (1usize, &rec)] {
+            for y in 0..s {
+                for x in 0..s {
+                    let px: [u8; 3] = std::array::from_fn(|c| {
+                        let val = src[i * 3 * s * s + c * s * s + y * s + x];
+                        ((val + 1.0) * 127.5).round().clamp(0.0, 255.0) as u8
+                    });
+                    img.put_pixel((i * s + x) as u32, (row * s + y) as u32, image::Rgb(px));
+                }
+            }
+        }
+    }
+    let tmp = path.with_extension("png.tmp");
+    img.save_with_format(&tmp, image::ImageFormat::Png)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
