@@ -69,8 +69,7 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
         std::fs::read_to_string(p)
             .unwrap()
             .lines()
-            .filter(|l| l.contains("\"step\":16") && l.contains("dtamp"))
-            .last()
+            .rfind(|l| l.contains("\"step\":16") && l.contains("dtamp"))
             .unwrap()
             .to_string()
     };

@@ -64,6 +64,11 @@ pub fn parse_device(s: &str) -> Result<Device, DeviceParseError> {
     Ok(s.parse::<DeviceSpec>()?.device())
 }
 
+/// Seeds libtorch's global generator (weight initialisation), so that a run is reproducible.
+pub fn manual_seed(seed: u64) {
+    tch::manual_seed(seed as i64);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -78,9 +83,4 @@ mod tests {
             assert!(err.contains("expected `cpu`"), "{err}");
         }
     }
-}
-
-/// Seeds libtorch's global generator (weight initialisation), so that a run is reproducible.
-pub fn manual_seed(seed: u64) {
-    tch::manual_seed(seed as i64);
 }
