@@ -276,8 +276,9 @@ pub fn label_skills(
         })
         .collect();
     let sampler = Sampler::new(Arc::clone(data), sampler_config(nn, batch), 0)?;
-    let dev = opts.device.clone().autodiff();
-    let model = lmp;
+    // Inference only: the validation copy runs on the plain device (no autodiff graph is kept).
+    let model = lmp.valid();
+    let dev = opts.device.clone();
     let bar = crate::cli::progress_bar(windows.len() as u64, opts.show_progress, "label");
     for chunk in windows.chunks(batch.max(1)) {
         let (obs, acts) = sampler.lmp_windows(chunk);
@@ -416,6 +417,7 @@ fn reconstruction_grid(model: &Dtamp, nn: &NnConfig, data: &Arc<PlayData>, path:
     for (i, &f) in frames.iter().enumerate() {
         crate::data::augment::normalize_chw(data.image(f), s, &mut v[i * 3 * s * s..(i + 1) * 3 * s * s]);
     }
+    let model = model.valid();
     let dev = model.devices().first().cloned().context("model has no device")?;
     let obs = obs_tensor(v.clone(), n, 1, nn, &dev);
     let g = model.encode(&obs);
