@@ -216,9 +216,7 @@ fn train_lmp(
     let mut sampler = Sampler::new(Arc::clone(data), sampler_config(nn, nn.lmp.batch_size), opts.seed ^ 0x11)?;
     sampler.counter = start as u64;
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_lmp());
-    let bar = crate::cli::progress_bar(steps as u64, opts.show_progress, "lmp");
-    bar.set_position(start as u64);
-    let (mut first, mut last) = (f64::NAN, f64::NAN);
+    let mut log = StageLog::new("lmp", steps, start, opts.show_progress);
     for step in start..steps {
         let b = pf.next_batch();
         let batch = LmpBatch {
@@ -229,31 +227,12 @@ fn train_lmp(
         let mut rng = step_rng(opts.seed, 1, step);
         crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 3, step)));
         let v = trainer.step(&batch, &mut rng).with_context(|| format!("LMP stage, update {step}"))?;
-        let total = v.get("total").unwrap_or(f64::NAN);
-        if first.is_nan() {
-            first = total;
-        }
-        last = total;
-        bar.inc(1);
-        bar.set_message(format!("{v}"));
-        if (step + 1) % cfg.train.log_every == 0 || step + 1 == steps {
-            metrics.log("lmp", step as u64 + 1, &v.0)?;
-            if !opts.show_progress {
-                println!("lmp {:>6}/{steps} {v}", step + 1);
-            }
-        }
-        if (step + 1) % cfg.train.checkpoint_every == 0 || step + 1 == steps {
-            checkpoint::save(&ckpt_dir, step as u64 + 1, cfg.train.keep_checkpoints, |d| {
-                trainer
-                    .model
-                    .clone()
-                    .save_file(d.join("model.bpk"))
-                    .map_err(|e| anyhow::anyhow!("saving the LMP: {e:?}"))?;
-                trainer.save_optimizer(&d.join("optim.bpk"))
-            })?;
+        log.record(step, &v, &[], &cfg.train, metrics)?;
+        if log.checkpoint_due(step, &cfg.train) {
+            save_trainer(&ckpt_dir, step, &cfg.train, &trainer)?;
         }
     }
-    bar.finish_and_clear();
+    let (first, last) = log.finish();
     Ok((trainer.model, (first, last)))
 }
 
@@ -353,9 +332,7 @@ fn train_dtamp(
     sampler.counter = start as u64;
     let source = ActionSource::Skills(skills);
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_dtamp(&source));
-    let bar = crate::cli::progress_bar(steps as u64, opts.show_progress, "dtamp");
-    bar.set_position(start as u64);
-    let (mut first, mut last) = (f64::NAN, f64::NAN);
+    let mut log = StageLog::new("dtamp", steps, start, opts.show_progress);
     let delta_max = nn.diffusion.delta_max as f32;
     for step in start..steps {
         let b = pf.next_batch();
@@ -373,35 +350,86 @@ fn train_dtamp(
         let mut rng = step_rng(opts.seed, 2, step);
         crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 4, step)));
         let v = trainer.step(&batch, &mut rng).with_context(|| format!("DTAMP stage, update {step}"))?;
-        let total = v.get("total").unwrap_or(f64::NAN);
-        if first.is_nan() {
-            first = total;
-        }
-        last = total;
-        bar.inc(1);
-        bar.set_message(format!("{v}"));
-        if (step + 1) % cfg.train.log_every == 0 || step + 1 == steps {
-            let mut vals = v.0.clone();
-            vals.push(("wait_fraction", pf.wait_fraction()));
-            metrics.log("dtamp", step as u64 + 1, &vals)?;
-            if !opts.show_progress {
-                println!("dtamp {:>6}/{steps} {v} (data wait {:.1} %)", step + 1, 100.0 * pf.wait_fraction());
-            }
-        }
-        if (step + 1) % cfg.train.checkpoint_every == 0 || step + 1 == steps {
-            checkpoint::save(&ckpt_dir, step as u64 + 1, cfg.train.keep_checkpoints, |d| {
-                trainer
-                    .model
-                    .clone()
-                    .save_file(d.join("model.bpk"))
-                    .map_err(|e| anyhow::anyhow!("saving DTAMP: {e:?}"))?;
-                trainer.save_optimizer(&d.join("optim.bpk"))
-            })?;
+        log.record(step, &v, &[("wait_fraction", pf.wait_fraction())], &cfg.train, metrics)?;
+        if log.checkpoint_due(step, &cfg.train) {
+            save_trainer(&ckpt_dir, step, &cfg.train, &trainer)?;
         }
     }
-    bar.finish_and_clear();
+    let (first, last) = log.finish();
     let wait = pf.wait_fraction();
     Ok((trainer.model, (first, last), wait))
+}
+
+/// Bookkeeping shared by the training stages: progress bar, first/last total loss, log lines and
+/// metrics records every `train.log_every` updates, checkpoint cadence.
+struct StageLog {
+    name: &'static str,
+    steps: usize,
+    bar: indicatif::ProgressBar,
+    show: bool,
+    first: f64,
+    last: f64,
+}
+
+impl StageLog {
+    fn new(name: &'static str, steps: usize, start: usize, show: bool) -> StageLog {
+        let bar = crate::cli::progress_bar(steps as u64, show, name);
+        bar.set_position(start as u64);
+        StageLog { name, steps, bar, show, first: f64::NAN, last: f64::NAN }
+    }
+
+    fn last_step(&self, step: usize) -> bool {
+        step + 1 == self.steps
+    }
+
+    fn record(
+        &mut self,
+        step: usize,
+        v: &crate::nn::trainer::LossValues,
+        extra: &[(&'static str, f64)],
+        t: &crate::config::TrainConfig,
+        metrics: &mut MetricsLog,
+    ) -> Result<()> {
+        let total = v.get("total").unwrap_or(f64::NAN);
+        if self.first.is_nan() {
+            self.first = total;
+        }
+        self.last = total;
+        self.bar.inc(1);
+        self.bar.set_message(format!("{v}"));
+        if (step + 1).is_multiple_of(t.log_every) || self.last_step(step) {
+            let mut vals = v.0.clone();
+            vals.extend_from_slice(extra);
+            metrics.log(self.name, step as u64 + 1, &vals)?;
+            if !self.show {
+                println!("{} {:>6}/{} {v}", self.name, step + 1, self.steps);
+            }
+        }
+        Ok(())
+    }
+
+    fn checkpoint_due(&self, step: usize, t: &crate::config::TrainConfig) -> bool {
+        (step + 1).is_multiple_of(t.checkpoint_every) || self.last_step(step)
+    }
+
+    fn finish(self) -> (f64, f64) {
+        self.bar.finish_and_clear();
+        (self.first, self.last)
+    }
+}
+
+/// Saves model and optimiser as the checkpoint after update `step`.
+fn save_trainer<M: Module>(
+    dir: &Path,
+    step: usize,
+    t: &crate::config::TrainConfig,
+    trainer: &crate::nn::trainer::Trainer<M>,
+) -> Result<()> {
+    checkpoint::save(dir, step as u64 + 1, t.keep_checkpoints, |d| {
+        trainer.model.clone().save_file(d.join("model.bpk")).map_err(|e| anyhow::anyhow!("saving the model: {e:?}"))?;
+        trainer.save_optimizer(&d.join("optim.bpk"))
+    })?;
+    Ok(())
 }
 
 /// A PNG grid: 8 training frames (top) and their decodings Dec(g) (bottom); rgb mode only.
