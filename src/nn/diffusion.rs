@@ -117,28 +117,40 @@ fn clip(x0: Tensor<3>, clip_x0: Option<f64>) -> Tensor<3> {
     }
 }
 
-/// The released code's sampler: the DDPM posterior over all N steps, μ = c1 x̂_0 + c2 x_n,
-/// x_{n−1} = μ + 1[n>0] exp(½ logvar_n) · (noise_scale · z), with x̂_0 unclamped by default.
+/// The two full-length samplers, over all N steps from n = N−1 down to 0 (x̂_0 unclamped by default):
+/// - [`StepRule::Ddpm`], the released code's: the DDPM posterior μ = c1 x̂_0 + c2 x_n,
+///   x_{n−1} = μ + 1[n>0] exp(½ logvar_n) · (noise_scale · z);
+/// - [`StepRule::PaperEq10`], the paper's eq. (10): g^{n−1} = √ᾱ_{n−1} x̂_0 + √(1 − ᾱ_{n−1}) ·
+///   noise_scale · z (the fresh-noise re-diffusion of x̂_0; the released code never used it).
 #[derive(Debug, Clone)]
-pub struct DdpmScheduler {
+pub struct FullStepScheduler {
     schedule: NoiseSchedule,
     timesteps: Vec<usize>,
     noise_scale: f64,
     clip_x0: Option<f64>,
+    rule: StepRule,
 }
 
-impl DdpmScheduler {
-    pub fn new(schedule: &NoiseSchedule, noise_scale: f64, clip_x0: Option<f64>) -> Self {
-        DdpmScheduler {
+/// The update rule of a [`FullStepScheduler`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepRule {
+    Ddpm,
+    PaperEq10,
+}
+
+impl FullStepScheduler {
+    pub fn new(schedule: &NoiseSchedule, rule: StepRule, noise_scale: f64, clip_x0: Option<f64>) -> Self {
+        FullStepScheduler {
             schedule: schedule.clone(),
             timesteps: (0..schedule.len()).rev().collect(),
             noise_scale,
             clip_x0,
+            rule,
         }
     }
 }
 
-impl Scheduler for DdpmScheduler {
+impl Scheduler for FullStepScheduler {
     fn timesteps(&self) -> &[usize] {
         &self.timesteps
     }
@@ -155,10 +167,23 @@ impl Scheduler for DdpmScheduler {
         let n = self.timesteps[i];
         let s = &self.schedule;
         let x0 = clip(s.predict_x0(x.clone(), eps, n), self.clip_x0);
-        let mean = x0.mul_scalar(s.posterior_c1[n]) + x.mul_scalar(s.posterior_c2[n]);
-        match noise {
-            Some(z) if n > 0 => mean + z.mul_scalar((0.5 * s.posterior_log_variance[n]).exp() * self.noise_scale),
-            _ => mean,
+        match self.rule {
+            StepRule::Ddpm => {
+                let mean = x0.mul_scalar(s.posterior_c1[n]) + x.mul_scalar(s.posterior_c2[n]);
+                match noise {
+                    Some(z) if n > 0 => {
+                        mean + z.mul_scalar((0.5 * s.posterior_log_variance[n]).exp() * self.noise_scale)
+                    }
+                    _ => mean,
+                }
+            }
+            StepRule::PaperEq10 => match noise {
+                Some(z) if n > 0 => {
+                    let abp = s.alphas_cumprod_prev[n];
+                    x0.mul_scalar(abp.sqrt()) + z.mul_scalar((1.0 - abp).sqrt() * self.noise_scale)
+                }
+                _ => x0,
+            },
         }
     }
 }
@@ -236,62 +261,17 @@ impl Scheduler for DdimScheduler {
     }
 }
 
-/// The paper's eq. (10): g^{n−1} = √ᾱ_{n−1} x̂_0 + √(1 − ᾱ_{n−1}) · noise_scale · z, N steps (the
-/// fresh-noise re-diffusion of x̂_0; the released code never used it).
-#[derive(Debug, Clone)]
-pub struct PaperEq10Scheduler {
-    schedule: NoiseSchedule,
-    timesteps: Vec<usize>,
-    noise_scale: f64,
-    clip_x0: Option<f64>,
-}
-
-impl PaperEq10Scheduler {
-    pub fn new(schedule: &NoiseSchedule, noise_scale: f64, clip_x0: Option<f64>) -> Self {
-        PaperEq10Scheduler {
-            schedule: schedule.clone(),
-            timesteps: (0..schedule.len()).rev().collect(),
-            noise_scale,
-            clip_x0,
-        }
-    }
-}
-
-impl Scheduler for PaperEq10Scheduler {
-    fn timesteps(&self) -> &[usize] {
-        &self.timesteps
-    }
-
-    fn init_noise_scale(&self) -> f64 {
-        self.noise_scale
-    }
-
-    fn needs_noise(&self, i: usize) -> bool {
-        self.timesteps[i] > 0
-    }
-
-    fn step(&self, i: usize, x: Tensor<3>, eps: Tensor<3>, noise: Option<Tensor<3>>) -> Tensor<3> {
-        let n = self.timesteps[i];
-        let x0 = clip(self.schedule.predict_x0(x, eps, n), self.clip_x0);
-        match noise {
-            Some(z) if n > 0 => {
-                let abp = self.schedule.alphas_cumprod_prev[n];
-                x0.mul_scalar(abp.sqrt()) + z.mul_scalar((1.0 - abp).sqrt() * self.noise_scale)
-            }
-            _ => x0,
-        }
-    }
-}
-
 /// The scheduler a [`PlannerConfig`] (or a caller's override) asks for.
 pub fn scheduler_for(schedule: &NoiseSchedule, sampler: SamplerKind, cfg: &PlannerConfig) -> Box<dyn Scheduler> {
     let clip_x0 = (cfg.clip_x0 > 0.0).then_some(cfg.clip_x0);
     match sampler {
-        SamplerKind::Ddpm => Box::new(DdpmScheduler::new(schedule, cfg.noise_scale, clip_x0)),
+        SamplerKind::Ddpm => Box::new(FullStepScheduler::new(schedule, StepRule::Ddpm, cfg.noise_scale, clip_x0)),
         SamplerKind::Ddim => {
             Box::new(DdimScheduler::new(schedule, cfg.ddim_steps, cfg.ddim_eta, cfg.noise_scale, clip_x0))
         }
-        SamplerKind::PaperEq10 => Box::new(PaperEq10Scheduler::new(schedule, cfg.noise_scale, clip_x0)),
+        SamplerKind::PaperEq10 => {
+            Box::new(FullStepScheduler::new(schedule, StepRule::PaperEq10, cfg.noise_scale, clip_x0))
+        }
     }
 }
 
