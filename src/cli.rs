@@ -26,6 +26,61 @@ pub enum Command {
     Skills(SkillsArgs),
     /// Benchmarks (printed as tables).
     Bench(BenchArgs),
+    /// Score a trained run on goal-image chains of 1, 2 and 3 tasks (reports in RUN/eval/).
+    Evaluate(EvaluateArgs),
+    /// Decode each planned milestone of a few pairs into a PNG strip (and a rollout GIF).
+    DumpMilestones(DumpArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// The training run folder (runs/<name>).
+    #[arg(long, default_value = "runs/default")]
+    pub run: PathBuf,
+    /// Dataset folder (default: the run's train.dataset).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Output folder (default: inside the run).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Rollouts per number of tasks (default: eval.rollouts).
+    #[arg(long)]
+    pub rollouts: Option<usize>,
+    /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Option<Vec<usize>>,
+    /// dtamp, dtamp_replan or replay (default: eval.agent).
+    #[arg(long)]
+    pub agent: Option<String>,
+    /// Simulator worker threads (default: eval.workers).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Only pairs whose target tasks include this one (e.g. open_drawer).
+    #[arg(long)]
+    pub only_task: Option<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct DumpArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Pairs to dump.
+    #[arg(long, default_value_t = 4)]
+    pub pairs: usize,
+    /// Number of tasks of the dumped pairs.
+    #[arg(long, default_value_t = 3)]
+    pub tasks: usize,
 }
 
 #[derive(Args, Debug)]
@@ -138,6 +193,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Render(a) => render(&a),
         Command::Skills(a) => skills(&a),
         Command::Collect(a) => collect(&a),
+        Command::Evaluate(a) => evaluate(&a),
+        Command::DumpMilestones(a) => dump_milestones(&a),
         Command::Bench(b) => match b.what {
             BenchWhat::Sim { steps, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
@@ -192,6 +249,48 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
         s.seconds[3],
         100.0 * s.wait_fraction
     );
+    if let Some(e) = &s.eval {
+        println!("evaluation ({:.0} s): {e}; report in {}", s.seconds[4], s.run_dir.join("eval/report.md").display());
+    }
+    Ok(())
+}
+
+fn device(s: &str) -> Result<burn::prelude::Device> {
+    let spec: crate::nn::device::DeviceSpec = s.parse()?;
+    Ok(spec.device())
+}
+
+fn evaluate(a: &EvaluateArgs) -> Result<()> {
+    let agent = a.agent.as_deref().map(crate::config::AgentKind::parse).transpose().map_err(anyhow::Error::msg)?;
+    let opts = crate::eval::EvalOpts {
+        run: a.run.run.clone(),
+        out: a.run.out.clone(),
+        dataset: a.run.dataset.clone(),
+        rollouts: a.rollouts,
+        tasks: a.tasks.clone(),
+        agent,
+        workers: a.workers,
+        only_task: a.only_task.clone(),
+        seed: a.run.seed,
+        device: device(&a.run.device)?,
+        show_progress: true,
+    };
+    crate::eval::evaluate(&opts)?;
+    Ok(())
+}
+
+fn dump_milestones(a: &DumpArgs) -> Result<()> {
+    let opts = crate::eval::DumpOpts {
+        run: a.run.run.clone(),
+        out: a.run.out.clone(),
+        dataset: a.run.dataset.clone(),
+        pairs: a.pairs,
+        tasks: a.tasks,
+        seed: a.run.seed,
+        device: device(&a.run.device)?,
+        show_progress: true,
+    };
+    crate::eval::dump_milestones(&opts)?;
     Ok(())
 }
 

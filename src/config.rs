@@ -25,6 +25,100 @@ pub struct Config {
     pub render: RenderConfig,
     pub collect: CollectConfig,
     pub train: TrainConfig,
+    /// Absent in configs written before evaluation existed: the embedded default is used.
+    #[serde(default = "default_eval")]
+    pub eval: EvalConfig,
+}
+
+fn default_eval() -> EvalConfig {
+    Config::default_cpu().eval
+}
+
+/// Which agent `dtamp evaluate` runs.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentKind {
+    /// Plan once, follow the milestones (the paper's DTAMP).
+    Dtamp,
+    /// DTAMP + Replanning (paper Table 3): re-plan the rest whenever a milestone is reached.
+    DtampReplan,
+    /// Re-executes the pair's recorded actions: a check of the harness itself.
+    Replay,
+}
+
+impl AgentKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentKind::Dtamp => "dtamp",
+            AgentKind::DtampReplan => "dtamp_replan",
+            AgentKind::Replay => "replay",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<AgentKind, String> {
+        toml::Value::String(s.to_string())
+            .try_into::<AgentKind>()
+            .map_err(|_| format!("unknown agent `{s}`; choose dtamp, dtamp_replan or replay"))
+    }
+}
+
+/// When the agent moves on to the next milestone.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum MilestoneRule {
+    /// The released code: every skill refresh, jump to the furthest milestone within δ and keep it
+    /// as the target; drop the target after τ_lim steps; the goal is never tested.
+    Code,
+    /// The paper's Algorithm 1: after each step, move past the target once it is within δ or
+    /// after τ_lim steps.
+    Paper,
+}
+
+/// Which reverse process plans the milestones at evaluation.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalSampler {
+    /// `planner.sampler` of the network configuration.
+    Config,
+    Ddpm,
+    Ddim,
+    PaperEq10,
+}
+
+/// Goal-chain evaluation (`[eval]`, `dtamp evaluate`).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Rollouts per number of tasks (fewer when the validation index holds fewer pairs).
+    pub rollouts: usize,
+    /// Numbers of tasks a goal image implies (each in 1..=3).
+    pub tasks: Vec<usize>,
+    /// Episode horizon (steps) for 1, 2 and 3 tasks.
+    pub horizons: [usize; 3],
+    pub agent: AgentKind,
+    pub milestone_rule: MilestoneRule,
+    /// δ: squared L2 distance in milestone space under which a milestone counts as reached.
+    pub delta: f64,
+    /// τ_lim: steps after which the agent gives up on a milestone.
+    pub tau_lim: usize,
+    /// Steps one skill z is executed before the actor is asked again.
+    pub skill_duration: usize,
+    pub sampler: EvalSampler,
+    /// Pair order: "shortest" first (the reference) or "spread" evenly over the index.
+    pub pair_order: PairOrder,
+    /// Rollouts run in lockstep (their network calls are batched).
+    pub batch: usize,
+    /// Simulator worker threads.
+    pub workers: usize,
+    /// Rollouts written as animated GIFs into eval/.
+    pub gif_rollouts: usize,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum PairOrder {
+    Shortest,
+    Spread,
 }
 
 /// The training pipeline (`[train]`).
@@ -50,6 +144,13 @@ pub struct TrainConfig {
     pub prefetch: usize,
     /// Windows per forward pass when labelling skills.
     pub label_batch: usize,
+    /// Evaluate the finished run with `[eval]` (a failure there is reported; the run is kept).
+    #[serde(default = "yes")]
+    pub evaluate: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Play-data collection (`[collect]`).
@@ -179,6 +280,29 @@ impl Config {
         {
             if !(16..=1024).contains(&v) {
                 return bad(key, v.to_string(), "must be in 16..=1024 pixels");
+            }
+        }
+        let e = &self.eval;
+        if e.rollouts == 0 {
+            return bad("eval.rollouts", "0".into(), "must be ≥ 1");
+        }
+        if e.tasks.is_empty() || e.tasks.iter().any(|n| !(1..=3).contains(n)) {
+            return bad("eval.tasks", format!("{:?}", e.tasks), "each number of tasks must be 1, 2 or 3");
+        }
+        if e.horizons.iter().any(|&h| h == 0) {
+            return bad("eval.horizons", format!("{:?}", e.horizons), "must be ≥ 1 step each");
+        }
+        if !(e.delta.is_finite() && e.delta > 0.0) {
+            return bad("eval.delta", e.delta.to_string(), "must be a positive finite number");
+        }
+        for (key, v) in [
+            ("eval.tau_lim", e.tau_lim),
+            ("eval.skill_duration", e.skill_duration),
+            ("eval.batch", e.batch),
+            ("eval.workers", e.workers),
+        ] {
+            if v == 0 {
+                return bad(key, "0".into(), "must be ≥ 1");
             }
         }
         Ok(())

@@ -39,6 +39,49 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     assert!(metrics.lines().any(|l| l.contains("\"stage\":\"dtamp\"") && l.contains("decoder")));
 
+    // The pipeline ended with the evaluation; the report's numbers match its per-rollout records.
+    assert!(s.eval.is_some(), "the evaluation ran");
+    let eval = run.join("eval");
+    for f in ["report.md", "report.json", "success.png", "rollout_0.gif"] {
+        assert!(eval.join(f).exists(), "eval/{f} written");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval.join("report.json")).unwrap()).unwrap();
+    let rollouts = report["rollouts"].as_array().unwrap();
+    assert!(!rollouts.is_empty() && rollouts.len() <= cfg.eval.rollouts);
+    let by = &report["by_tasks"][0];
+    let wins = rollouts.iter().filter(|r| r["success"].as_bool().unwrap()).count();
+    assert_eq!(by["successes"].as_u64().unwrap() as usize, wins);
+    assert_eq!(by["rollouts"].as_u64().unwrap() as usize, rollouts.len());
+    let mean_len = rollouts.iter().map(|r| r["steps"].as_f64().unwrap()).sum::<f64>() / rollouts.len() as f64;
+    assert!((by["avg_len"].as_f64().unwrap() - mean_len).abs() < 1e-9);
+    for r in rollouts {
+        let steps = r["steps"].as_u64().unwrap();
+        assert!(steps >= 1 && steps <= cfg.eval.horizons[0] as u64);
+        assert!(r["plans"].as_u64().unwrap() >= 1, "DTAMP plans at least once per rollout");
+    }
+    let md = std::fs::read_to_string(eval.join("report.md")).unwrap();
+    assert!(md.contains(&format!("| 1 | {} |", rollouts.len())), "{md}");
+    assert!(md.contains("Table 3") && md.contains("different environment"));
+
+    // Milestone strips decode the plan of a pair.
+    let dump = dtamp::eval::DumpOpts {
+        run: run.clone(),
+        out: None,
+        dataset: Some(PathBuf::from(&cfg.train.dataset)),
+        pairs: 1,
+        tasks: 1,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    };
+    let strips = dtamp::eval::dump_milestones(&dump).unwrap();
+    assert_eq!(strips.len(), 1);
+    let img = image::open(&strips[0]).unwrap();
+    let tile = 2 * cfg.collect.static_size + 6;
+    let h = dtamp::nn::config::NnConfig::tiny().diffusion.horizon;
+    assert!(img.width() >= (tile * (h as u32 + 1)), "start, H−1 milestones and the goal in the top row");
+
     // An interrupted run (stopped after 10 DTAMP updates) resumed to 16 equals the uninterrupted one.
     let (mut cfg2, root2) = tiny("resume");
     cfg2.train.dataset = cfg.train.dataset.clone();
@@ -77,4 +120,56 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     assert_eq!(la.split("\"wait").next(), lb.split("\"wait").next());
     let _ = std::fs::remove_dir_all(&root);
     let _ = std::fs::remove_dir_all(&root2);
+}
+
+#[test]
+fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
+    use burn::prelude::*;
+    use dtamp::data::sampler::{PlayData, STATE_DIM, Sampler};
+    use dtamp::nn::lmp::Lmp;
+    use dtamp::nn::perception::Obs;
+    use dtamp::train::pipeline::{label_skills, sampler_config};
+    use std::sync::Arc;
+    let mut nn = dtamp::nn::config::NnConfig::tiny();
+    nn.lmp.window = 10; // lengths 8..=10, so windows of 8 and 9 frames are padded
+    let s = nn.image_size;
+    let mut d = PlayData { size: s, images: vec![], rel_actions: vec![], states: vec![], episodes: vec![] };
+    let mut x = 12345u32;
+    let mut next = || {
+        x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        x >> 8
+    };
+    for len in [60usize, 45] {
+        d.episodes.push((d.frames(), len));
+        for _ in 0..len {
+            d.images.extend((0..s * s * 3).map(|_| (next() % 256) as u8));
+            let mut a = [0f32; 7];
+            for v in a.iter_mut().take(6) {
+                *v = (next() % 2001) as f32 / 1000.0 - 1.0;
+            }
+            a[6] = if next().is_multiple_of(2) { 1.0 } else { -1.0 };
+            d.rel_actions.push(a);
+            d.states.push([0.0; STATE_DIM]);
+        }
+    }
+    let data = Arc::new(d);
+    let dev = dtamp::nn::device::DeviceSpec::Cpu.device();
+    let lmp = Lmp::new(&nn, &dev);
+    let root = std::env::temp_dir();
+    let table = label_skills(&lmp, &nn, &data, 7, &opts(&root, None, false)).unwrap();
+    let sampler = Sampler::new(Arc::clone(&data), sampler_config(&nn, 4), 0).unwrap();
+    let (lo, hi) = (8.min(nn.lmp.window), nn.lmp.window);
+    let windows = [(0, lo), (3, hi), (60 + 20, (lo + hi) / 2), (60 + 45 - hi - 1, hi)];
+    let (obs, acts) = sampler.lmp_windows(&windows);
+    let obs = Obs::Rgb(Tensor::from_data(TensorData::new(obs, [4, hi, 3, s, s]), &dev));
+    let z = lmp.skill_mean(&obs, Tensor::from_data(TensorData::new(acts, [4, hi, 7]), &dev));
+    let z: Vec<f32> = z.try_into_vec_as::<f32>().unwrap();
+    let dim = nn.lmp.skill_dim;
+    for (k, &(f, l)) in windows.iter().enumerate() {
+        let got = table.get(f, l);
+        assert!(got.iter().any(|v| *v != 0.0), "window {f}+{l} was labelled");
+        for (a, b) in got.iter().zip(&z[k * dim..(k + 1) * dim]) {
+            assert!((a - b).abs() < 1e-5, "window ({f}, {l}): label {a} vs skill_mean {b}");
+        }
+    }
 }

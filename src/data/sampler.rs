@@ -9,6 +9,7 @@
 
 use super::augment::{AugmentConfig, Draw, augment_chw, normalize_chw};
 use super::store::EpisodeData;
+use crate::nn::perception::MinMaxNormalizer;
 use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -69,16 +70,10 @@ impl PlayData {
     }
 
     /// Per-dimension min and max of the states (for the state mode's min–max normalisation).
-    pub fn state_bounds(&self) -> ([f32; STATE_DIM], [f32; STATE_DIM]) {
-        let mut lo = [f32::MAX; STATE_DIM];
-        let mut hi = [f32::MIN; STATE_DIM];
-        for s in &self.states {
-            for k in 0..STATE_DIM {
-                lo[k] = lo[k].min(s[k]);
-                hi[k] = hi[k].max(s[k]);
-            }
-        }
-        (lo, hi)
+    /// The min–max state normaliser of these frames (state mode; saved with every run).
+    pub fn state_normalizer(&self) -> MinMaxNormalizer {
+        MinMaxNormalizer::fit(self.states.iter().map(|s| s.as_slice()))
+            .unwrap_or(MinMaxNormalizer { min: vec![0.0; STATE_DIM], max: vec![0.0; STATE_DIM] })
     }
 }
 
@@ -181,8 +176,7 @@ pub struct Sampler {
     seed: u64,
     /// Index of the next batch (the sampler's whole state).
     pub counter: u64,
-    state_lo: [f32; STATE_DIM],
-    state_hi: [f32; STATE_DIM],
+    state_norm: MinMaxNormalizer,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -199,8 +193,8 @@ impl Sampler {
         if !data.episodes.iter().any(|&(_, l)| l > need) {
             return Err(SamplerError::TooShort { need, h1: cfg.horizon - 1, min_interval: cfg.min_interval });
         }
-        let (state_lo, state_hi) = data.state_bounds();
-        Ok(Sampler { data, cfg, seed, counter: 0, state_lo, state_hi })
+        let state_norm = data.state_normalizer();
+        Ok(Sampler { data, cfg, seed, counter: 0, state_norm })
     }
 
     pub fn config(&self) -> &SamplerConfig {
@@ -219,11 +213,7 @@ impl Sampler {
     }
 
     fn write_state(&self, frame: usize, out: &mut [f32]) {
-        let s = &self.data.states[frame];
-        for k in 0..STATE_DIM {
-            let span = self.state_hi[k] - self.state_lo[k];
-            out[k] = if span > 1e-9 { 2.0 * (s[k] - self.state_lo[k]) / span - 1.0 } else { 0.0 };
-        }
+        self.state_norm.apply_into(&self.data.states[frame], out);
     }
 
     /// Δ bounds and start range of a DTAMP sequence in an episode of `len` frames:
@@ -315,6 +305,14 @@ impl Sampler {
     /// Unaugmented, padded windows `[f, f + ℓ)` for skill labelling: observations
     /// (B × T × obs) and actions (B × T × 7), padded exactly like `next_lmp`.
     pub fn lmp_windows(&self, windows: &[(usize, usize)]) -> (Vec<f32>, Vec<f32>) {
+        let (frames, actions) = self.lmp_window_frames(windows);
+        (self.frame_observations(&frames), actions)
+    }
+
+    /// The frame index of every slot (B × T) of the padded windows `[f, f + ℓ)` and their actions
+    /// (B × T × 7): slots past ℓ show the frame after the window with zero eef action and the last
+    /// gripper command, exactly like `next_lmp`.
+    pub fn lmp_window_frames(&self, windows: &[(usize, usize)]) -> (Vec<usize>, Vec<f32>) {
         let tmax = self.cfg.lmp_max_len;
         let mut frames = Vec::with_capacity(windows.len() * tmax);
         let mut actions = Vec::with_capacity(windows.len() * tmax * 7);
@@ -328,9 +326,13 @@ impl Sampler {
                 actions.extend_from_slice(&a);
             }
         }
+        (frames, actions)
+    }
+
+    /// Unaugmented observation vectors of `frames` (frames × obs_dim), in parallel.
+    pub fn frame_observations(&self, frames: &[usize]) -> Vec<f32> {
         let draws = vec![Draw::IDENTITY; frames.len()];
-        let (obs, _) = self.observations(&frames, &draws, tmax, false);
-        (obs, actions)
+        self.observations(frames, &draws, 1, false).0
     }
 
     /// Augmentation draws for B × T images: one per time slot shared by the batch (reference), or

@@ -88,8 +88,15 @@ impl Recognition {
 
     /// q(z | o_{0:T−1}, a_{0:T−1}).
     pub fn forward(&self, obs: &Obs, actions: Tensor<3>) -> SquashedGaussian {
-        let [_, t] = obs.batch_time();
-        let x = Tensor::cat(vec![self.perception.forward(obs), actions], 2);
+        self.forward_embedded(self.perception.forward(obs), actions)
+    }
+
+    /// q(z | ·) from per-frame perception embeddings (B, T, e) already computed by
+    /// [`Recognition::perception`]: skill labelling embeds every frame once instead of once per
+    /// window it belongs to.
+    pub fn forward_embedded(&self, embedded: Tensor<3>, actions: Tensor<3>) -> SquashedGaussian {
+        let [_, t, _] = embedded.dims();
+        let x = Tensor::cat(vec![embedded, actions], 2);
         let (fwd, bwd) = self.gru.forward_bidirectional(x);
         let feature =
             Tensor::cat(vec![fwd.narrow(1, t - 1, 1).squeeze_dim::<2>(1), bwd.narrow(1, 0, 1).squeeze_dim::<2>(1)], 1);

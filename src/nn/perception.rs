@@ -54,7 +54,7 @@ impl Obs {
 
 /// Per-dimension min–max normalisation of state vectors to [−1, 1] (reference §6), from dataset
 /// statistics. Dimensions that never vary map to 0.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MinMaxNormalizer {
     pub min: Vec<f32>,
     pub max: Vec<f32>,
@@ -76,12 +76,19 @@ impl MinMaxNormalizer {
         Some(MinMaxNormalizer { min, max })
     }
 
-    /// 2 (x − min) / (max − min) − 1 per dimension (0 where max = min).
+    /// 2 (x − min) / (max − min) − 1 per dimension (0 where the range is below 1e−9).
     pub fn apply(&self, x: &[f32]) -> Vec<f32> {
-        x.iter()
-            .zip(self.min.iter().zip(&self.max))
-            .map(|(&v, (&lo, &hi))| if hi > lo { 2.0 * (v - lo) / (hi - lo) - 1.0 } else { 0.0 })
-            .collect()
+        let mut out = vec![0.0; x.len()];
+        self.apply_into(x, &mut out);
+        out
+    }
+
+    /// [`apply`](Self::apply) into a caller's buffer (no allocation).
+    pub fn apply_into(&self, x: &[f32], out: &mut [f32]) {
+        for (o, (&v, (&lo, &hi))) in out.iter_mut().zip(x.iter().zip(self.min.iter().zip(&self.max))) {
+            let span = hi - lo;
+            *o = if span > 1e-9 { 2.0 * (v - lo) / span - 1.0 } else { 0.0 };
+        }
     }
 }
 

@@ -47,6 +47,11 @@ const EXTRA: usize = 12;
 
 impl SimState {
     /// Length of the flat vector for a model whose integration state has `physics_len` values.
+    /// Length of the physics block of a flat vector of `flat_len` values (inverse of `flat_len`).
+    pub fn physics_len_of(flat_len: usize) -> usize {
+        flat_len.saturating_sub(EXTRA)
+    }
+
     pub fn flat_len(physics_len: usize) -> usize {
         physics_len + EXTRA
     }

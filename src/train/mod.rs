@@ -3,3 +3,4 @@
 pub mod checkpoint;
 pub mod metrics;
 pub mod pipeline;
+pub mod run;

@@ -44,8 +44,11 @@ pub struct TrainSummary {
     pub run_dir: PathBuf,
     pub lmp_first_last: (f64, f64),
     pub dtamp_first_last: (f64, f64),
-    pub seconds: [f64; 4],
+    /// Data, LMP, labelling, DTAMP, evaluation.
+    pub seconds: [f64; 5],
     pub wait_fraction: f64,
+    /// The evaluation's one-line summary, when it ran.
+    pub eval: Option<String>,
 }
 
 /// The networks' configuration named by `train.nn`: an embedded one or a TOML file.
@@ -95,13 +98,16 @@ pub fn sampler_config(nn: &NnConfig, batch: usize) -> SamplerConfig {
     }
 }
 
+/// The run file holding the state normaliser (min–max of the training frames).
+pub const STATE_NORMALIZER_FILE: &str = "state_normalizer.json";
+
 /// Runs the whole pipeline.
 pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let nn = nn_config(cfg)?;
     let t = &cfg.train;
     let run_dir = opts.out.join(&t.run);
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let mut seconds = [0.0; 4];
+    let mut seconds = [0.0; 5];
 
     // 1. Data.
     let t0 = Instant::now();
@@ -139,6 +145,8 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     drop(eps);
     seconds[0] = t0.elapsed().as_secs_f64();
     std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
+    // The state normaliser of the training frames (state mode's input scaling, needed to act).
+    std::fs::write(run_dir.join(STATE_NORMALIZER_FILE), serde_json::to_string(&data.state_normalizer())?)?;
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
 
     // 2. Play-LMP pretraining.
@@ -166,14 +174,43 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
 
     plot_losses(&run_dir.join("metrics.jsonl"), &run_dir)?;
     reconstruction_grid(&dtamp, &nn, &data, &run_dir.join("reconstructions.png"))?;
+    drop(dtamp);
+
+    // 5. Evaluation of the finished run.
+    let t4 = Instant::now();
+    let eval = if t.evaluate {
+        let eo = crate::eval::EvalOpts {
+            run: run_dir.clone(),
+            out: None,
+            dataset: Some(data_dir.clone()),
+            rollouts: None,
+            tasks: None,
+            agent: None,
+            workers: None,
+            only_task: None,
+            seed: opts.seed,
+            device: opts.device.clone(),
+            show_progress: opts.show_progress,
+        };
+        match crate::eval::evaluate(&eo) {
+            Ok(r) => Some(crate::eval::summary_line(&r)),
+            Err(e) => {
+                eprintln!("warning: the evaluation of {} failed (the trained run is kept): {e:#}", run_dir.display());
+                None
+            }
+        }
+    } else {
+        None
+    };
+    seconds[4] = t4.elapsed().as_secs_f64();
     std::fs::write(
         run_dir.join("timing.json"),
         serde_json::to_string_pretty(&serde_json::json!({
             "data_s": seconds[0], "lmp_s": seconds[1], "label_s": seconds[2], "dtamp_s": seconds[3],
-            "dtamp_wait_fraction": wait,
+            "eval_s": seconds[4], "dtamp_wait_fraction": wait,
         }))?,
     )?;
-    Ok(TrainSummary { run_dir, lmp_first_last: lmp_fl, dtamp_first_last: dtamp_fl, seconds, wait_fraction: wait })
+    Ok(TrainSummary { run_dir, lmp_first_last: lmp_fl, dtamp_first_last: dtamp_fl, seconds, wait_fraction: wait, eval })
 }
 
 fn resume_point<T>(dir: &Path, resume: bool, load: impl FnOnce(&Path) -> Result<T>) -> Result<Option<(usize, T)>> {
@@ -238,6 +275,11 @@ fn train_lmp(
 
 /// Labels every frame f and length ℓ ∈ [8, 16] (ℓ < L − f) with the recognition network's
 /// posterior mean tanh(μ) of the padded window [f, f + ℓ).
+///
+/// Each frame is embedded by the recognition perception once (in chunks of `batch` frames); the
+/// windows then only run the bidirectional GRU over gathered embeddings. This equals
+/// [`Lmp::skill_mean`] on [`Sampler::lmp_windows`] (the test checks it) at about 1/(9 · 16) of
+/// the CNN work.
 pub fn label_skills(
     lmp: &Lmp,
     nn: &NnConfig,
@@ -258,12 +300,31 @@ pub fn label_skills(
     // Inference only: the validation copy runs on the plain device (no autodiff graph is kept).
     let model = lmp.valid();
     let dev = opts.device.clone();
-    let bar = crate::cli::progress_bar(windows.len() as u64, opts.show_progress, "label");
-    for chunk in windows.chunks(batch.max(1)) {
-        let (obs, acts) = sampler.lmp_windows(chunk);
+    let batch = batch.max(1);
+    let n = data.frames();
+    let bar = crate::cli::progress_bar((n + windows.len()) as u64, opts.show_progress, "label");
+    // 1. e(o_f) for every frame f.
+    let mut embedded: Vec<f32> = Vec::new();
+    let mut dim = 0;
+    for chunk in (0..n).collect::<Vec<_>>().chunks(batch) {
+        let obs = obs_tensor(sampler.frame_observations(chunk), chunk.len(), 1, nn, &dev);
+        let e = model.recognition.perception.forward(&obs);
+        dim = e.dims()[2];
+        embedded.extend(e.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading embeddings: {e:?}"))?);
+        bar.inc(chunk.len() as u64);
+    }
+    // 2. q(z | window) from the gathered embeddings.
+    let mut gathered = Vec::with_capacity(batch * hi * dim);
+    for chunk in windows.chunks(batch) {
+        let (frames, acts) = sampler.lmp_window_frames(chunk);
+        gathered.clear();
+        for &f in &frames {
+            gathered.extend_from_slice(&embedded[f * dim..(f + 1) * dim]);
+        }
         let b = chunk.len();
-        let z = model
-            .skill_mean(&obs_tensor(obs, b, hi, nn, &dev), Tensor::from_data(TensorData::new(acts, [b, hi, 7]), &dev));
+        let x = Tensor::from_data(TensorData::new(gathered.clone(), [b, hi, dim]), &dev);
+        let a = Tensor::from_data(TensorData::new(acts, [b, hi, 7]), &dev);
+        let z = model.recognition.forward_embedded(x, a).squashed_mean();
         let z: Vec<f32> = z.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading skills: {e:?}"))?;
         let d = z.len() / b;
         for (k, &(f, l)) in chunk.iter().enumerate() {
@@ -366,7 +427,6 @@ struct StageLog {
     name: &'static str,
     steps: usize,
     bar: indicatif::ProgressBar,
-    show: bool,
     first: f64,
     last: f64,
 }
@@ -375,7 +435,7 @@ impl StageLog {
     fn new(name: &'static str, steps: usize, start: usize, show: bool) -> StageLog {
         let bar = crate::cli::progress_bar(steps as u64, show, name);
         bar.set_position(start as u64);
-        StageLog { name, steps, bar, show, first: f64::NAN, last: f64::NAN }
+        StageLog { name, steps, bar, first: f64::NAN, last: f64::NAN }
     }
 
     fn last_step(&self, step: usize) -> bool {
@@ -401,9 +461,9 @@ impl StageLog {
             let mut vals = v.0.clone();
             vals.extend_from_slice(extra);
             metrics.log(self.name, step as u64 + 1, &vals)?;
-            if !self.show {
-                println!("{} {:>6}/{} {v}", self.name, step + 1, self.steps);
-            }
+            // The log line: above the bar on a terminal, plain stdout otherwise (files, CI).
+            let line = format!("{} {:>6}/{} {v}", self.name, step + 1, self.steps);
+            if self.bar.is_hidden() { println!("{line}") } else { self.bar.println(line) }
         }
         Ok(())
     }
@@ -452,22 +512,12 @@ fn reconstruction_grid(model: &Dtamp, nn: &NnConfig, data: &Arc<PlayData>, path:
     let [b, t, d] = g.dims();
     let Some(dec) = model.decode(g.reshape([b * t, d])) else { return Ok(()) };
     let rec: Vec<f32> = dec.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("decoder output: {e:?}"))?;
-    let mut img = image::RgbImage::new((n * s) as u32, (2 * s) as u32);
+    let mut grid = crate::viz::images::Grid::new(n, 2, s, 1, 0);
+    let tile = 3 * s * s;
     for i in 0..n {
-        for (row, src) in [(0usize, &v), (1usize, &rec)] {
-            for y in 0..s {
-                for x in 0..s {
-                    let px: [u8; 3] = std::array::from_fn(|c| {
-                        let val = src[i * 3 * s * s + c * s * s + y * s + x];
-                        ((val + 1.0) * 127.5).round().clamp(0.0, 255.0) as u8
-                    });
-                    img.put_pixel((i * s + x) as u32, (row * s + y) as u32, image::Rgb(px));
-                }
-            }
-        }
+        grid.put(i, 0, &crate::viz::images::chw_to_rgb(&v[i * tile..(i + 1) * tile], s));
+        grid.put(i, 1, &crate::viz::images::chw_to_rgb(&rec[i * tile..(i + 1) * tile], s));
     }
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png)?;
-    std::fs::rename(&tmp, path)?;
+    grid.save(path)?;
     Ok(())
 }

@@ -1,0 +1,289 @@
+//! Milestone bookkeeping of one rollout: which planned milestone g_k the actor targets, when the
+//! skill is refreshed, and when the agent moves on (reference §5, paper Algorithm 1).
+//!
+//! Notation: M is the list of remaining milestones (the last one is g_goal), τ the internal
+//! timestep since the target last changed, δ the squared-L2 reach threshold in the 64-d milestone
+//! space, τ_lim the time limit per milestone.
+//!
+//! Each environment step calls [`MilestoneTracker::observe`] with g(s_t) when
+//! [`wants_encoding`](MilestoneTracker::wants_encoding) says so (the reach test), then
+//! [`advance`](MilestoneTracker::advance), which returns the target when the skill must be refreshed.
+
+use crate::config::MilestoneRule;
+
+/// Why the target milestone changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwitchCause {
+    /// Within δ of the target (code rule: of a later milestone too).
+    Reached,
+    /// τ exceeded τ_lim.
+    Timeout,
+}
+
+/// One change of the target milestone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Switch {
+    /// Environment step (0-based) at which the change happened.
+    pub step: usize,
+    /// Milestones left afterwards (the goal included).
+    pub remaining: usize,
+    pub cause: SwitchCause,
+}
+
+/// Parameters of the rules.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerParams {
+    pub rule: MilestoneRule,
+    /// δ
+    pub delta: f32,
+    /// τ_lim
+    pub tau_lim: usize,
+    /// Steps one skill is executed before the actor is asked again.
+    pub skill_duration: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct MilestoneTracker {
+    p: TrackerParams,
+    /// M: remaining milestones, the last one is g_goal.
+    list: Vec<Vec<f32>>,
+    /// τ
+    tau: usize,
+    /// Code rule: the list length at the last check (its change resets τ one step late, as in the code).
+    n_prev: usize,
+    /// Paper rule: steps since the skill was refreshed.
+    since_skill: usize,
+    /// Whether the current step refreshes the skill (set by `observe`).
+    refresh: bool,
+    step: usize,
+    pub switches: Vec<Switch>,
+}
+
+/// Squared L2 distance.
+pub fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+impl MilestoneTracker {
+    /// Starts following `plan` (g_1 … g_{H−1}, the last being g_goal; at least one row).
+    pub fn new(plan: Vec<Vec<f32>>, p: TrackerParams) -> MilestoneTracker {
+        assert!(!plan.is_empty(), "a plan has at least the goal milestone");
+        let n = plan.len();
+        MilestoneTracker { p, list: plan, tau: 0, n_prev: n, since_skill: 0, refresh: false, step: 0, switches: vec![] }
+    }
+
+    /// The remaining milestones M (the last is g_goal).
+    pub fn remaining(&self) -> &[Vec<f32>] {
+        &self.list
+    }
+
+    /// The current target g_k.
+    pub fn target(&self) -> &[f32] {
+        &self.list[0]
+    }
+
+    /// Whether this step's reach test needs g(s_t).
+    pub fn wants_encoding(&self) -> bool {
+        match self.p.rule {
+            MilestoneRule::Code => self.tau.is_multiple_of(self.p.skill_duration),
+            MilestoneRule::Paper => self.step > 0,
+        }
+    }
+
+    /// The reach test at state s_t with g = g(s_t) (`None` when not wanted). Returns true when a
+    /// milestone was reached within δ; the list has then been cut so that the milestones after the
+    /// reached one are `remaining()[1..]` (code rule, the reached one stays the target) or
+    /// `remaining()` (paper rule, the agent moved past it).
+    pub fn observe(&mut self, g: Option<&[f32]>) -> bool {
+        let delta = self.p.delta;
+        match self.p.rule {
+            MilestoneRule::Code => {
+                self.refresh = self.tau.is_multiple_of(self.p.skill_duration);
+                if !self.refresh {
+                    return false;
+                }
+                let g = g.expect("the code rule's reach test needs g(s) at every skill refresh");
+                // j* = the furthest milestone within δ, the goal excluded.
+                let last = self.list.len() - 1;
+                let reached = (0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < delta);
+                if let Some(j) = reached {
+                    if j > 0 {
+                        self.list.drain(..j);
+                        self.switches.push(Switch {
+                            step: self.step,
+                            remaining: self.list.len(),
+                            cause: SwitchCause::Reached,
+                        });
+                    }
+                    return true;
+                }
+                false
+            }
+            MilestoneRule::Paper => {
+                let first = self.step == 0;
+                let mut changed = first;
+                let mut reached = false;
+                if !first && self.list.len() > 1 {
+                    let g = g.expect("the paper rule tests g(s) at every step");
+                    reached = sq_dist(g, &self.list[0]) < delta;
+                    if reached || self.tau > self.p.tau_lim {
+                        self.list.remove(0);
+                        self.tau = 0;
+                        changed = true;
+                        let cause = if reached { SwitchCause::Reached } else { SwitchCause::Timeout };
+                        self.switches.push(Switch { step: self.step, remaining: self.list.len(), cause });
+                    }
+                }
+                self.refresh = changed || self.since_skill >= self.p.skill_duration;
+                reached
+            }
+        }
+    }
+
+    /// Replaces the milestones after the reached one (DTAMP + Replanning); `rest` ends at g_goal.
+    pub fn replan(&mut self, rest: Vec<Vec<f32>>) {
+        assert!(!rest.is_empty());
+        match self.p.rule {
+            // The reached milestone is the head: move past it onto the fresh plan.
+            MilestoneRule::Code => {
+                self.list = rest;
+                self.switches.push(Switch { step: self.step, remaining: self.list.len(), cause: SwitchCause::Reached });
+            }
+            MilestoneRule::Paper => self.list = rest,
+        }
+    }
+
+    /// How many milestones a re-plan after the reach just observed must produce.
+    pub fn replan_len(&self) -> usize {
+        match self.p.rule {
+            MilestoneRule::Code => (self.list.len() - 1).max(1),
+            MilestoneRule::Paper => self.list.len(),
+        }
+    }
+
+    /// Ends the step: returns the target when the skill must be refreshed now (the actor runs on
+    /// it), and updates τ and the time limit.
+    pub fn advance(&mut self) -> Option<Vec<f32>> {
+        let target = self.refresh.then(|| self.list[0].clone());
+        self.tau += 1;
+        match self.p.rule {
+            MilestoneRule::Code => {
+                if self.list.len() != self.n_prev {
+                    self.n_prev = self.list.len();
+                    self.tau = 0;
+                }
+                if self.tau > self.p.tau_lim && self.list.len() > 1 {
+                    self.list.remove(0);
+                    self.tau = 0;
+                    self.switches.push(Switch {
+                        step: self.step,
+                        remaining: self.list.len(),
+                        cause: SwitchCause::Timeout,
+                    });
+                }
+            }
+            MilestoneRule::Paper => {
+                if self.refresh {
+                    self.since_skill = 0;
+                }
+                self.since_skill += 1;
+            }
+        }
+        self.refresh = false;
+        self.step += 1;
+        target
+    }
+}
+
+/// `n` rows evenly spaced along `plan` (g_1 … g_goal), always ending at g_goal: a fresh plan cut
+/// to the number of milestones that were left (DTAMP + Replanning keeps the milestone budget).
+pub fn subsample(plan: &[Vec<f32>], n: usize) -> Vec<Vec<f32>> {
+    let h = plan.len();
+    let n = n.clamp(1, h);
+    (1..=n).map(|i| plan[(i * h).div_ceil(n) - 1].clone()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(rule: MilestoneRule) -> TrackerParams {
+        TrackerParams { rule, delta: 0.1, tau_lim: 32, skill_duration: 16 }
+    }
+
+    fn plan(n: usize) -> Vec<Vec<f32>> {
+        (0..n).map(|k| vec![k as f32, 0.0]).collect()
+    }
+
+    /// Runs `steps` steps at a state whose code is `g`; returns the steps that refreshed the skill.
+    fn run(t: &mut MilestoneTracker, steps: usize, g: &[f32]) -> Vec<usize> {
+        let mut refreshes = vec![];
+        for _ in 0..steps {
+            let step = t.step;
+            let want = t.wants_encoding();
+            t.observe(want.then_some(g));
+            if t.advance().is_some() {
+                refreshes.push(step);
+            }
+        }
+        refreshes
+    }
+
+    #[test]
+    fn code_rule_refreshes_every_skill_duration_and_drops_after_tau_lim() {
+        let mut t = MilestoneTracker::new(plan(4), params(MilestoneRule::Code));
+        let far = [100.0, 0.0];
+        // τ runs 1..=33; at τ = 33 > 32 the head is dropped (step 32), and the list change resets
+        // τ once more on the next step, so the actor runs twice in a row (steps 33 and 34), as in
+        // the released code.
+        let r = run(&mut t, 40, &far);
+        assert_eq!(&r[..3], &[0, 16, 32]);
+        assert_eq!(t.switches[0], Switch { step: 32, remaining: 3, cause: SwitchCause::Timeout });
+        assert_eq!(&r[3..5], &[33, 34]);
+        // The goal is never dropped.
+        run(&mut t, 500, &far);
+        assert_eq!(t.remaining().len(), 1);
+    }
+
+    #[test]
+    fn code_rule_jumps_to_the_furthest_reached_milestone_and_keeps_it() {
+        let mut t = MilestoneTracker::new(plan(5), params(MilestoneRule::Code));
+        // g(s) is within δ of milestone 2 only: the list is cut to start there.
+        assert!(t.wants_encoding());
+        assert!(t.observe(Some(&[2.0, 0.05])));
+        assert_eq!(t.remaining()[0], vec![2.0, 0.0], "the reached milestone stays the target");
+        assert_eq!(t.advance(), Some(vec![2.0, 0.0]));
+        // The goal (index 4) is excluded from the test.
+        let mut t = MilestoneTracker::new(plan(5), params(MilestoneRule::Code));
+        assert!(!t.observe(Some(&[4.0, 0.0])));
+        assert_eq!(t.remaining().len(), 5);
+    }
+
+    #[test]
+    fn paper_rule_moves_past_a_reached_milestone() {
+        let mut t = MilestoneTracker::new(plan(3), params(MilestoneRule::Paper));
+        assert!(!t.wants_encoding(), "no test before the first step");
+        t.observe(None);
+        assert_eq!(t.advance(), Some(vec![0.0, 0.0]), "the first step refreshes the skill");
+        assert!(t.observe(Some(&[0.0, 0.1])));
+        assert_eq!(t.remaining()[0], vec![1.0, 0.0]);
+        assert_eq!(t.advance(), Some(vec![1.0, 0.0]), "a new target refreshes the skill");
+        // Far away: skill refreshed every 16 steps, target dropped once τ > τ_lim.
+        let r = run(&mut t, 40, &[100.0, 0.0]);
+        assert_eq!(&r[..2], &[17, 33]);
+        assert_eq!(t.switches.last().unwrap().cause, SwitchCause::Timeout);
+        assert_eq!(t.remaining().len(), 1);
+    }
+
+    #[test]
+    fn subsample_keeps_the_goal_and_spreads_evenly() {
+        let p = plan(15);
+        let s = subsample(&p, 5);
+        assert_eq!(s.len(), 5);
+        assert_eq!(s.last().unwrap(), p.last().unwrap());
+        assert_eq!(s.iter().map(|r| r[0] as usize).collect::<Vec<_>>(), vec![2, 5, 8, 11, 14]);
+        assert_eq!(subsample(&p, 15), p);
+        assert_eq!(subsample(&p, 1), vec![p[14].clone()]);
+    }
+}

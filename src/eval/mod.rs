@@ -1,0 +1,301 @@
+//! `dtamp evaluate`: goal-image chains that imply 1, 2 and 3 tasks, from the validation index of
+//! the run's dataset, scored by the task oracle; reports in `runs/<run>/eval/`.
+//! `dtamp dump-milestones`: decoded milestone strips and rollout GIFs.
+
+pub mod dump;
+pub mod report;
+pub mod rollout;
+
+use crate::agent::Agent;
+use crate::agent::dtamp::{DtampAgent, DtampPolicy};
+use crate::agent::milestones::TrackerParams;
+use crate::agent::replay::ReplayAgent;
+use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, PairOrder};
+use crate::data::store::{Dataset, Pair};
+use crate::nn::config::{PlannerConfig, SamplerKind};
+use crate::sim::tasks::TaskSet;
+use anyhow::{Context, Result, bail};
+use burn::prelude::Device;
+use report::Report;
+use rollout::{RolloutRecord, RolloutSpec, run_rollouts};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Command-line overrides of `[eval]`.
+#[derive(Debug, Clone)]
+pub struct EvalOpts {
+    /// The training run (`runs/<name>`); its config names the dataset.
+    pub run: PathBuf,
+    /// Report folder (default: `<run>/eval`, or `<run>/eval-<agent>` for other agents).
+    pub out: Option<PathBuf>,
+    /// Dataset folder (default: the run's `train.dataset`).
+    pub dataset: Option<PathBuf>,
+    pub rollouts: Option<usize>,
+    pub tasks: Option<Vec<usize>>,
+    pub agent: Option<AgentKind>,
+    pub workers: Option<usize>,
+    /// Only pairs whose targets include this task (by name).
+    pub only_task: Option<String>,
+    pub seed: u64,
+    pub device: Device,
+    pub show_progress: bool,
+}
+
+/// The run's config with the command line's overrides applied (and validated).
+pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
+    let mut e = cfg.eval.clone();
+    if let Some(n) = o.rollouts {
+        e.rollouts = n;
+    }
+    if let Some(t) = &o.tasks {
+        e.tasks = t.clone();
+    }
+    if let Some(a) = o.agent {
+        e.agent = a;
+    }
+    if let Some(w) = o.workers {
+        e.workers = w;
+    }
+    if e.rollouts == 0 {
+        bail!("--rollouts must be ≥ 1");
+    }
+    if let Some(n) = e.tasks.iter().find(|n| !(1..=3).contains(*n)) {
+        bail!("--tasks: {n} is not a number of tasks (1, 2 or 3)");
+    }
+    Ok(e)
+}
+
+/// Up to `e.rollouts` validation pairs per number of tasks, in the configured order; an error
+/// names the dataset when the index has none for a requested number.
+/// With `only_task`, only pairs whose targets include that task (an unknown name is an error).
+pub fn select_pairs(ds: &Dataset, e: &EvalConfig, only_task: Option<&str>) -> Result<Vec<Pair>> {
+    let only = only_task.map(crate::sim::tasks::task_id).transpose()?;
+    let mut out = Vec::new();
+    for &n in &e.tasks {
+        // The index is sorted by (tasks, length, start): shortest first, as the reference runs them.
+        let all: Vec<Pair> = ds
+            .meta
+            .pairs
+            .iter()
+            .copied()
+            .filter(|p| p.n_tasks as usize == n && only.is_none_or(|t| TaskSet(p.tasks).contains(t)))
+            .collect();
+        if all.is_empty() {
+            bail!(
+                "{}: the validation index holds no pair with exactly {n} task{}{} (collect more validation episodes)",
+                ds.dir.join(crate::data::store::META_FILE).display(),
+                if n > 1 { "s" } else { "" },
+                only_task.map(|t| format!(" including {t}")).unwrap_or_default()
+            );
+        }
+        let k = e.rollouts.min(all.len());
+        match e.pair_order {
+            PairOrder::Shortest => out.extend_from_slice(&all[..k]),
+            PairOrder::Spread => out.extend((0..k).map(|i| all[i * all.len() / k])),
+        }
+    }
+    Ok(out)
+}
+
+/// The planner settings at evaluation: the network config's, with `eval.sampler` applied.
+pub fn planner_config(base: &PlannerConfig, s: EvalSampler) -> PlannerConfig {
+    let mut p = base.clone();
+    p.sampler = match s {
+        EvalSampler::Config => p.sampler,
+        EvalSampler::Ddpm => SamplerKind::Ddpm,
+        EvalSampler::Ddim => SamplerKind::Ddim,
+        EvalSampler::PaperEq10 => SamplerKind::PaperEq10,
+    };
+    p
+}
+
+pub fn tracker_params(e: &EvalConfig) -> TrackerParams {
+    TrackerParams {
+        rule: e.milestone_rule,
+        delta: e.delta as f32,
+        tau_lim: e.tau_lim,
+        skill_duration: e.skill_duration,
+    }
+}
+
+/// The DTAMP agent of a run.
+pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64) -> DtampAgent {
+    let planner = planner_config(&policy.nn.planner, e.sampler);
+    DtampAgent::new(policy, planner, tracker_params(e), e.agent == AgentKind::DtampReplan, seed)
+}
+
+/// The replay agent for `pairs` (their recorded actions, read from the dataset).
+pub fn replay_agent(ds: &Dataset, pairs: &[Pair]) -> Result<ReplayAgent> {
+    let mut actions = vec![[0.0; 7]; ds.frames()];
+    let mut seen = vec![false; ds.frames()];
+    for p in pairs {
+        for f in p.start..p.end {
+            if !seen[f] {
+                actions[f] = ds.low(f)?.rel_action;
+                seen[f] = true;
+            }
+        }
+    }
+    Ok(ReplayAgent::new(actions))
+}
+
+/// The specs of `pairs` with the configured horizons; the first `keep` keep their frames.
+pub fn specs(pairs: &[Pair], e: &EvalConfig, keep: usize) -> Vec<RolloutSpec> {
+    pairs
+        .iter()
+        .enumerate()
+        .map(|(i, &pair)| RolloutSpec {
+            pair,
+            horizon: e.horizons[(pair.n_tasks as usize).clamp(1, 3) - 1],
+            keep_frames: i < keep,
+        })
+        .collect()
+}
+
+/// Runs the evaluation and writes the report; returns it.
+pub fn evaluate(o: &EvalOpts) -> Result<Report> {
+    // The replay agent needs no trained run: with --dataset, the embedded default settings do.
+    let cfg = match crate::train::run::run_config(&o.run) {
+        Ok(c) => c,
+        Err(_) if o.agent == Some(AgentKind::Replay) && o.dataset.is_some() => Config::default_cpu(),
+        Err(e) => return Err(e),
+    };
+    let e = eval_config(&cfg, o)?;
+    let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
+    let ds = Dataset::open(&data_dir).with_context(|| format!("the evaluation dataset of {}", o.run.display()))?;
+    let pairs = select_pairs(&ds, &e, o.only_task.as_deref())?;
+    let mut cfg = cfg;
+    cfg.eval = e.clone();
+    let t0 = Instant::now();
+    let (mut agent, gifs): (Box<dyn Agent>, usize) = match e.agent {
+        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0),
+        AgentKind::Dtamp | AgentKind::DtampReplan => {
+            let (_, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
+            (Box::new(dtamp_agent(policy, &e, o.seed)), e.gif_rollouts)
+        }
+    };
+    println!(
+        "evaluating {} on {} pairs ({} per number of tasks at most) from {}",
+        agent.name(),
+        pairs.len(),
+        e.rollouts,
+        data_dir.display()
+    );
+    let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, gifs), agent.as_mut(), o.show_progress)?;
+    let out = o.out.clone().unwrap_or_else(|| default_out(&o.run, e.agent));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    for (i, r) in records.iter().filter(|r| !r.frames.is_empty()).enumerate() {
+        dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, ds.meta.static_size)?;
+    }
+    let report = Report::new(
+        agent.name(),
+        &o.run.display().to_string(),
+        &data_dir.display().to_string(),
+        o.seed,
+        &e,
+        strip_frames(records),
+        t0.elapsed().as_secs_f64(),
+    );
+    report.write(&out)?;
+    println!("{}", summary_line(&report));
+    println!("report: {}", out.join("report.md").display());
+    Ok(report)
+}
+
+fn default_out(run: &Path, agent: AgentKind) -> PathBuf {
+    match agent {
+        AgentKind::Dtamp => run.join("eval"),
+        a => run.join(format!("eval-{}", a.name())),
+    }
+}
+
+fn strip_frames(mut records: Vec<RolloutRecord>) -> Vec<RolloutRecord> {
+    for r in &mut records {
+        r.frames = Vec::new();
+        r.goal_image = Vec::new();
+    }
+    records
+}
+
+/// "1 task 82.0 % | 2 tasks …" for the log.
+pub fn summary_line(r: &Report) -> String {
+    r.by_tasks
+        .iter()
+        .map(|t| {
+            format!(
+                "{} task{}: {:.1} % of {}",
+                t.n_tasks,
+                if t.n_tasks > 1 { "s" } else { "" },
+                100.0 * t.rate.rate,
+                t.rate.rollouts
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(" | ")
+}
+
+/// `dtamp dump-milestones` options.
+#[derive(Debug, Clone)]
+pub struct DumpOpts {
+    pub run: PathBuf,
+    /// Output folder (default: `<run>/milestones`).
+    pub out: Option<PathBuf>,
+    pub dataset: Option<PathBuf>,
+    /// Pairs to dump.
+    pub pairs: usize,
+    /// Number of tasks of the dumped pairs.
+    pub tasks: usize,
+    pub seed: u64,
+    pub device: Device,
+    pub show_progress: bool,
+}
+
+/// Runs the run's DTAMP agent on `pairs` validation pairs and writes, per pair, the milestone strip
+/// (`strip_<i>.png`) and the rollout GIF (`rollout_<i>.gif`). Returns the strip paths.
+pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
+    let mut cfg = crate::train::run::run_config(&o.run)?;
+    if !(1..=3).contains(&o.tasks) {
+        bail!("--tasks: {} is not a number of tasks (1, 2 or 3)", o.tasks);
+    }
+    if o.pairs == 0 {
+        bail!("--pairs must be ≥ 1");
+    }
+    let mut e = cfg.eval.clone();
+    e.tasks = vec![o.tasks];
+    e.rollouts = o.pairs;
+    if e.agent == AgentKind::Replay {
+        e.agent = AgentKind::Dtamp;
+    }
+    cfg.eval = e.clone();
+    let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
+    let ds = Dataset::open(&data_dir)?;
+    let pairs = select_pairs(&ds, &e, None)?;
+    let (_, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
+    if policy.dtamp.decoder.is_none() {
+        bail!("{}: a state-mode run has no image decoder to dump milestones with", o.run.display());
+    }
+    let mut agent = dtamp_agent(policy, &e, o.seed);
+    let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, pairs.len()), &mut agent, o.show_progress)?;
+    let out = o.out.clone().unwrap_or_else(|| o.run.join("milestones"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let size = ds.meta.static_size as usize;
+    let mut paths = Vec::new();
+    for (i, r) in records.iter().enumerate() {
+        let decoded = dump::decode_plan(agent.policy(), &r.plan)?.unwrap_or_default();
+        let path = out.join(format!("strip_{i}.png"));
+        dump::write_strip(&path, r, &decoded, size)?;
+        dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, size as u32)?;
+        println!(
+            "{}: pair {}→{} ({}), {} after {} steps, {} switches",
+            path.display(),
+            r.start,
+            r.end,
+            r.tasks.join(", "),
+            if r.success { "success" } else { "failure" },
+            r.steps,
+            r.switches.len()
+        );
+        paths.push(path);
+    }
+    Ok(paths)
+}

@@ -1,0 +1,96 @@
+//! The evaluation harness: the replay agent re-executes recorded pairs (a check of resets, goal
+//! rendering, the oracle and horizons), and bad input gives clear errors.
+
+use dtamp::config::{AgentKind, Config};
+use dtamp::data::store::Dataset;
+use dtamp::eval::rollout::run_rollouts;
+use dtamp::eval::{EvalOpts, replay_agent, select_pairs, specs};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn tiny() -> Config {
+    let mut cfg = Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml"))).unwrap();
+    cfg.collect.static_size = 16;
+    cfg.collect.gripper_size = 16;
+    cfg
+}
+
+/// A small dataset with two validation episodes, collected once for all tests of this file.
+fn dataset() -> &'static PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("dtamp-eval-data-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dtamp::play::collect::collect(&tiny(), &dir, 1200, 2, 7, false, false).unwrap();
+        dir
+    })
+}
+
+#[test]
+fn the_replay_agent_succeeds_on_nearly_every_pair() {
+    let ds = Dataset::open(dataset()).unwrap();
+    let mut cfg = tiny();
+    cfg.eval.tasks = vec![1, 2, 3];
+    cfg.eval.rollouts = 1000;
+    // Long enough for every recorded pair (the index keeps pairs up to these lengths).
+    cfg.eval.horizons = cfg.collect.pair_max_len;
+    cfg.eval.batch = 8;
+    let pairs: Vec<_> = cfg
+        .eval
+        .tasks
+        .iter()
+        .flat_map(|&n| {
+            let mut e = cfg.eval.clone();
+            e.tasks = vec![n];
+            select_pairs(&ds, &e, None).unwrap_or_default()
+        })
+        .collect();
+    assert!(pairs.len() >= 10, "the dataset has {} pairs; the test needs some", pairs.len());
+    let mut agent = replay_agent(&ds, &pairs).unwrap();
+    let records = run_rollouts(&cfg, &ds, &specs(&pairs, &cfg.eval, 0), &mut agent, false).unwrap();
+    let ok = records.iter().filter(|r| r.success).count();
+    assert!(ok * 100 >= 95 * records.len(), "replay succeeded on {ok} of {} pairs", records.len());
+    for (r, p) in records.iter().zip(&pairs) {
+        assert_eq!((r.start, r.end), (p.start, p.end), "records come back in pair order");
+        if r.success {
+            assert!(r.steps <= p.end - p.start, "a replay succeeds by the pair's end frame");
+            assert_eq!(r.completed, r.tasks);
+        }
+    }
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let mut ds = Dataset::open(dataset()).unwrap();
+    let cfg = tiny();
+    // An unknown task name lists the known ones.
+    let err = select_pairs(&ds, &cfg.eval, Some("open_the_fridge")).unwrap_err().to_string();
+    assert!(err.contains("open_the_fridge") && err.contains("open_drawer"), "{err}");
+    // An empty index names the dataset file.
+    ds.meta.pairs.clear();
+    let err = select_pairs(&ds, &cfg.eval, None).unwrap_err().to_string();
+    assert!(err.contains("dataset.h5") && err.contains("no pair"), "{err}");
+    // A run without checkpoints names the checkpoint folder.
+    let run = std::env::temp_dir().join(format!("dtamp-eval-run-{}", std::process::id()));
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("config.toml"), cfg.to_toml()).unwrap();
+    let opts = EvalOpts {
+        run: run.clone(),
+        out: None,
+        dataset: Some(dataset().clone()),
+        rollouts: Some(1),
+        tasks: Some(vec![1]),
+        agent: Some(AgentKind::Dtamp),
+        workers: Some(1),
+        only_task: None,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    };
+    let err = format!("{:#}", dtamp::eval::evaluate(&opts).unwrap_err());
+    assert!(err.contains("checkpoint") && err.contains("checkpoints"), "{err}");
+    // Not a run at all.
+    let err = format!("{:#}", dtamp::eval::evaluate(&EvalOpts { run: run.join("nope"), ..opts }).unwrap_err());
+    assert!(err.contains("not a training run"), "{err}");
+    let _ = std::fs::remove_dir_all(&run);
+}
