@@ -30,6 +30,18 @@ pub enum Command {
     Evaluate(EvaluateArgs),
     /// Decode each planned milestone of a few pairs into a PNG strip (and a rollout GIF).
     DumpMilestones(DumpArgs),
+    /// One success table (Markdown + JSON + PNG) of several runs' evaluation reports.
+    Compare(CompareArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct CompareArgs {
+    /// Runs (their eval/report.json), report folders or report.json files.
+    #[arg(required = true)]
+    pub reports: Vec<PathBuf>,
+    /// Output folder for compare.md / compare.json / compare.png.
+    #[arg(long, default_value = "runs/compare")]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -60,7 +72,7 @@ pub struct EvaluateArgs {
     /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// dtamp, dtamp_replan or replay (default: eval.agent).
+    /// dtamp, dtamp_replan, dtamp_no_planner or replay (default: eval.agent).
     #[arg(long)]
     pub agent: Option<String>,
     /// Simulator worker threads (default: eval.workers).
@@ -195,6 +207,13 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Collect(a) => collect(&a),
         Command::Evaluate(a) => evaluate(&a),
         Command::DumpMilestones(a) => dump_milestones(&a),
+        Command::Compare(a) => {
+            let methods = crate::eval::compare::compare(&a.reports)?;
+            crate::eval::compare::write(&methods, &a.out)?;
+            print!("{}", crate::eval::compare::markdown(&methods));
+            println!("written to {}", a.out.join("compare.md").display());
+            Ok(())
+        }
         Command::Bench(b) => match b.what {
             BenchWhat::Sim { steps, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;

@@ -42,6 +42,8 @@ pub enum AgentKind {
     Dtamp,
     /// DTAMP + Replanning (paper Table 3): re-plan the rest whenever a milestone is reached.
     DtampReplan,
+    /// DTAMP without the planner: the actor aims straight at the goal image (an ablation).
+    DtampNoPlanner,
     /// Re-executes the pair's recorded actions: a check of the harness itself.
     Replay,
 }
@@ -51,6 +53,7 @@ impl AgentKind {
         match self {
             AgentKind::Dtamp => "dtamp",
             AgentKind::DtampReplan => "dtamp_replan",
+            AgentKind::DtampNoPlanner => "dtamp_no_planner",
             AgentKind::Replay => "replay",
         }
     }
@@ -58,7 +61,7 @@ impl AgentKind {
     pub fn parse(s: &str) -> Result<AgentKind, String> {
         toml::Value::String(s.to_string())
             .try_into::<AgentKind>()
-            .map_err(|_| format!("unknown agent `{s}`; choose dtamp, dtamp_replan or replay"))
+            .map_err(|_| format!("unknown agent `{s}`; choose dtamp, dtamp_replan, dtamp_no_planner or replay"))
     }
 }
 
@@ -129,7 +132,7 @@ pub struct TrainConfig {
     pub run: String,
     /// Dataset folder (collected with `[collect]` if it holds no finished dataset).
     pub dataset: String,
-    /// Network configuration: "cpu", "paper", "tiny" (embedded configs/nn/*.toml) or a TOML path.
+    /// Network configuration: "cpu", "paper", "state", "tiny" (embedded configs/nn/*.toml) or a TOML path.
     pub nn: String,
     /// Play-LMP pretraining updates.
     pub lmp_steps: usize,
@@ -318,6 +321,29 @@ mod tests {
         let c = Config::default_cpu();
         assert_eq!(c.sim.substeps, 8);
         assert_eq!(c.render.static_size, 200);
+    }
+
+    #[test]
+    fn shipped_configs_load_and_name_their_networks() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        for (file, nn) in
+            [("paper.toml", "paper"), ("state.toml", "state"), ("tiny.toml", "tiny"), ("default.toml", "cpu")]
+        {
+            let c = Config::load(&dir.join(file)).unwrap();
+            assert_eq!(c.train.nn, nn, "{file}");
+            if file != "tiny.toml" {
+                assert_eq!(c.eval.horizons, [300, 300, 450], "{file}: the reference horizons");
+            }
+        }
+        assert_eq!(Config::load(&dir.join("default.toml")).unwrap(), Config::default_cpu());
+    }
+
+    #[test]
+    fn configs_without_an_eval_section_still_load() {
+        let text = DEFAULT_TOML.split("\n[eval]").next().unwrap().replace("evaluate = true\n", "");
+        let c = Config::from_toml_str(&text, "old.toml").unwrap();
+        assert_eq!(c.eval, Config::default_cpu().eval);
+        assert!(c.train.evaluate);
     }
 
     #[test]

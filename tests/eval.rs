@@ -94,3 +94,49 @@ fn bad_input_gives_clear_errors() {
     assert!(err.contains("not a training run"), "{err}");
     let _ = std::fs::remove_dir_all(&run);
 }
+
+#[test]
+fn compare_builds_the_table_from_per_rollout_records() {
+    let dir = std::env::temp_dir().join(format!("dtamp-compare-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // (run, agent, seed, [(n_tasks, success, steps)])
+    let reports: [(&str, &str, u64, Vec<(u32, bool, usize)>); 3] = [
+        ("runs/a-s0", "DTAMP", 0, vec![(1, true, 10), (1, true, 20), (1, false, 300), (1, false, 300), (2, true, 50)]),
+        (
+            "runs/a-s1",
+            "DTAMP",
+            1,
+            vec![(1, true, 30), (1, false, 300), (1, false, 300), (1, false, 300), (2, false, 300)],
+        ),
+        ("runs/b", "replay", 0, vec![(1, true, 5), (1, true, 7)]),
+    ];
+    let mut paths = vec![];
+    for (i, (run, agent, seed, rs)) in reports.iter().enumerate() {
+        let rollouts: Vec<_> =
+            rs.iter().map(|&(n, s, steps)| serde_json::json!({"n_tasks": n, "success": s, "steps": steps})).collect();
+        let v = serde_json::json!({"agent": agent, "run": run, "seed": seed, "rollouts": rollouts});
+        let p = dir.join(format!("r{i}"));
+        std::fs::create_dir_all(&p).unwrap();
+        std::fs::write(p.join("report.json"), v.to_string()).unwrap();
+        paths.push(p);
+    }
+    let methods = dtamp::eval::compare::compare(&paths).unwrap();
+    assert_eq!(methods.len(), 2, "the two seeds of run a are one method");
+    let a = &methods[0];
+    assert_eq!(a.label, "DTAMP · a");
+    assert_eq!(a.seeds, vec![0, 1]);
+    let one = &a.cells[0];
+    assert_eq!((one.n_tasks, one.rollouts, one.successes), (1, 8, 3));
+    assert_eq!(one.per_seed, vec![0.5, 0.25]);
+    assert!((one.mean - 0.375).abs() < 1e-12);
+    assert!((one.std - (0.125f64 * 0.125 * 2.0).sqrt()).abs() < 1e-12, "sample std of 0.5 and 0.25");
+    assert!((one.avg_len - (10 + 20 + 300 * 5 + 30) as f64 / 8.0).abs() < 1e-9);
+    assert_eq!(a.cells[1].per_seed, vec![1.0, 0.0]);
+    let md = dtamp::eval::compare::markdown(&methods);
+    assert!(md.contains("| DTAMP · a | 0, 1 | 37.5 ± 17.7 % (8 rollouts) | 50.0 ± 70.7 % (2 rollouts) |"), "{md}");
+    assert!(md.contains("| replay · b | 0 | 100.0 % ["), "{md}");
+    assert!(md.contains("| – |"), "a method without 2-task rollouts has an empty cell: {md}");
+    dtamp::eval::compare::write(&methods, &dir.join("out")).unwrap();
+    assert!(dir.join("out/compare.png").exists() && dir.join("out/compare.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -173,3 +173,23 @@ fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
         }
     }
 }
+
+#[test]
+fn the_state_variant_trains_and_evaluates_end_to_end() {
+    let (mut cfg, root) = tiny("state");
+    std::fs::create_dir_all(&root).unwrap();
+    let nn = dtamp::nn::config::TINY_TOML.replacen("obs = \"rgb\"", "obs = \"state\"", 1);
+    assert_ne!(nn, dtamp::nn::config::TINY_TOML, "the tiny config names its observation mode");
+    let nn_path = root.join("state-nn.toml");
+    std::fs::write(&nn_path, nn).unwrap();
+    cfg.train.nn = nn_path.display().to_string();
+    cfg.train.run = "state".into();
+    let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
+    assert!(s.dtamp_first_last.1.is_finite());
+    let norm = std::fs::read_to_string(s.run_dir.join("state_normalizer.json")).unwrap();
+    assert!(norm.contains("min") && norm.contains("max"), "the run keeps its state normaliser");
+    assert!(!s.run_dir.join("reconstructions.png").exists(), "no decoder in state mode");
+    assert!(s.eval.is_some(), "the state-mode agent was evaluated");
+    assert!(s.run_dir.join("eval/report.json").exists());
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -5,7 +5,8 @@
 //!    for a skill z = π_ψ(s, g^a_k);
 //! 3. the frozen Play-LMP skill decoder turns (frames since the skill started, z) into a 7-d action.
 //!
-//! With `replan`, reaching a milestone re-plans the rest from g(s) to g_goal (DTAMP + Replanning).
+//! [`PlanMode`]: plan once, re-plan the rest from g(s) to g_goal whenever a milestone is reached
+//! (DTAMP + Replanning), or no planner at all (the only milestone is g_goal).
 //! All network calls are batched over the active rollouts.
 
 use super::milestones::{MilestoneTracker, TrackerParams, subsample};
@@ -21,6 +22,17 @@ use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
+
+/// How the agent uses the milestone planner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlanMode {
+    /// Plan once per episode (the paper's DTAMP).
+    Once,
+    /// Re-plan the rest whenever a milestone is reached (DTAMP + Replanning).
+    Replan,
+    /// No planner: the only milestone is g_goal (the actor aims straight at the goal).
+    None,
+}
 
 /// The trained networks the agent needs (inference copies, no autodiff).
 pub struct DtampPolicy {
@@ -49,7 +61,7 @@ pub struct DtampAgent {
     policy: DtampPolicy,
     planner: PlannerConfig,
     params: TrackerParams,
-    replan: bool,
+    mode: PlanMode,
     slots: Vec<Option<Slot>>,
     rng: ChaCha8Rng,
     name: String,
@@ -67,13 +79,18 @@ fn rows(v: &[f32], n: usize) -> Vec<Vec<f32>> {
 }
 
 impl DtampAgent {
-    pub fn new(policy: DtampPolicy, planner: PlannerConfig, params: TrackerParams, replan: bool, seed: u64) -> Self {
-        let name = if replan { "DTAMP + Replanning" } else { "DTAMP" }.to_string();
+    pub fn new(policy: DtampPolicy, planner: PlannerConfig, params: TrackerParams, mode: PlanMode, seed: u64) -> Self {
+        let name = match mode {
+            PlanMode::Once => "DTAMP",
+            PlanMode::Replan => "DTAMP + Replanning",
+            PlanMode::None => "DTAMP without planner",
+        }
+        .to_string();
         DtampAgent {
             policy,
             planner,
             params,
-            replan,
+            mode,
             slots: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD7A3),
             name,
@@ -143,13 +160,16 @@ impl DtampAgent {
             .unzip();
         let g0 = self.encode(&starts.iter().collect::<Vec<_>>())?;
         let gg = self.encode(&goals.iter().collect::<Vec<_>>())?;
-        let plans = self.plan(&g0, &gg)?;
+        let plans = match self.mode {
+            PlanMode::None => gg.iter().map(|g| vec![g.clone()]).collect(),
+            PlanMode::Once | PlanMode::Replan => self.plan(&g0, &gg)?,
+        };
         let share = t0.elapsed().as_secs_f64() / pending.len() as f64;
         for ((&s, plan), g_goal) in pending.iter().zip(plans).zip(gg) {
             let x = self.slots[s].as_mut().expect("active slot");
             x.trace.plan = plan.clone();
             x.trace.plan_s += share;
-            x.trace.plans += 1;
+            x.trace.plans += (self.mode != PlanMode::None) as usize;
             x.g_goal = g_goal;
             x.tracker = Some(MilestoneTracker::new(plan, self.params));
         }
@@ -195,7 +215,7 @@ impl Agent for DtampAgent {
         let mut reached = Vec::new();
         for (i, &s) in slots.iter().enumerate() {
             let gi = want.iter().position(|&w| w == i).map(|k| g[k].as_slice());
-            if tracker(self, s).observe(gi) && self.replan {
+            if tracker(self, s).observe(gi) && self.mode == PlanMode::Replan {
                 reached.push((i, gi.expect("a reach was tested on g(s)").to_vec()));
             }
         }

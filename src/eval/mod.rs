@@ -2,12 +2,13 @@
 //! the run's dataset, scored by the task oracle; reports in `runs/<run>/eval/`.
 //! `dtamp dump-milestones`: decoded milestone strips and rollout GIFs.
 
+pub mod compare;
 pub mod dump;
 pub mod report;
 pub mod rollout;
 
 use crate::agent::Agent;
-use crate::agent::dtamp::{DtampAgent, DtampPolicy};
+use crate::agent::dtamp::{DtampAgent, DtampPolicy, PlanMode};
 use crate::agent::milestones::TrackerParams;
 use crate::agent::replay::ReplayAgent;
 use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, PairOrder};
@@ -121,7 +122,12 @@ pub fn tracker_params(e: &EvalConfig) -> TrackerParams {
 /// The DTAMP agent of a run.
 pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64) -> DtampAgent {
     let planner = planner_config(&policy.nn.planner, e.sampler);
-    DtampAgent::new(policy, planner, tracker_params(e), e.agent == AgentKind::DtampReplan, seed)
+    let mode = match e.agent {
+        AgentKind::DtampReplan => PlanMode::Replan,
+        AgentKind::DtampNoPlanner => PlanMode::None,
+        AgentKind::Dtamp | AgentKind::Replay => PlanMode::Once,
+    };
+    DtampAgent::new(policy, planner, tracker_params(e), mode, seed)
 }
 
 /// The replay agent for `pairs` (their recorded actions, read from the dataset).
@@ -169,7 +175,7 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     let t0 = Instant::now();
     let (mut agent, gifs): (Box<dyn Agent>, usize) = match e.agent {
         AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0),
-        AgentKind::Dtamp | AgentKind::DtampReplan => {
+        AgentKind::Dtamp | AgentKind::DtampReplan | AgentKind::DtampNoPlanner => {
             let (_, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
             (Box::new(dtamp_agent(policy, &e, o.seed)), e.gif_rollouts)
         }
@@ -263,7 +269,7 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
     let mut e = cfg.eval.clone();
     e.tasks = vec![o.tasks];
     e.rollouts = o.pairs;
-    if e.agent == AgentKind::Replay {
+    if matches!(e.agent, AgentKind::Replay | AgentKind::DtampNoPlanner) {
         e.agent = AgentKind::Dtamp;
     }
     cfg.eval = e.clone();

@@ -13,6 +13,8 @@ use std::path::Path;
 pub const PAPER_TOML: &str = include_str!("../../configs/nn/paper.toml");
 /// A smaller CPU default (64 px, U-Net dim 32 mults 1-2-4, hidden 256, batch 8 × 16).
 pub const CPU_TOML: &str = include_str!("../../configs/nn/cpu.toml");
+/// The CPU sizes on state observations (the paper's D4RL-style variant).
+pub const STATE_TOML: &str = include_str!("../../configs/nn/state.toml");
 /// A tiny configuration for tests (runs in seconds).
 pub const TINY_TOML: &str = include_str!("../../configs/nn/tiny.toml");
 
@@ -289,6 +291,10 @@ impl NnConfig {
         NnConfig::from_toml_str(CPU_TOML, "<embedded configs/nn/cpu.toml>").expect("embedded cpu.toml is valid")
     }
 
+    pub fn state() -> NnConfig {
+        NnConfig::from_toml_str(STATE_TOML, "<embedded configs/nn/state.toml>").expect("embedded state.toml is valid")
+    }
+
     pub fn tiny() -> NnConfig {
         NnConfig::from_toml_str(TINY_TOML, "<embedded configs/nn/tiny.toml>").expect("embedded tiny.toml is valid")
     }
@@ -493,6 +499,7 @@ mod tests {
         assert_eq!(NnConfig::paper().image_size, 128);
         assert_eq!(NnConfig::cpu().image_size, 64);
         assert!(NnConfig::tiny().image_size <= 32);
+        assert_eq!(NnConfig::state().obs, ObsMode::State);
     }
 
     #[test]

@@ -57,6 +57,7 @@ pub fn nn_config(cfg: &Config) -> Result<NnConfig> {
         "cpu" => NnConfig::cpu(),
         "paper" => NnConfig::paper(),
         "tiny" => NnConfig::tiny(),
+        "state" => NnConfig::state(),
         path => NnConfig::load(Path::new(path)).with_context(|| format!("train.nn = {path:?}"))?,
     })
 }
