@@ -292,7 +292,7 @@ impl Config {
         if e.tasks.is_empty() || e.tasks.iter().any(|n| !(1..=3).contains(n)) {
             return bad("eval.tasks", format!("{:?}", e.tasks), "each number of tasks must be 1, 2 or 3");
         }
-        if e.horizons.iter().any(|&h| h == 0) {
+        if e.horizons.contains(&0) {
             return bad("eval.horizons", format!("{:?}", e.horizons), "must be ≥ 1 step each");
         }
         if !(e.delta.is_finite() && e.delta > 0.0) {

@@ -100,7 +100,8 @@ fn compare_builds_the_table_from_per_rollout_records() {
     let dir = std::env::temp_dir().join(format!("dtamp-compare-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     // (run, agent, seed, [(n_tasks, success, steps)])
-    let reports: [(&str, &str, u64, Vec<(u32, bool, usize)>); 3] = [
+    type Records = Vec<(u32, bool, usize)>;
+    let reports: [(&str, &str, u64, Records); 3] = [
         ("runs/a-s0", "DTAMP", 0, vec![(1, true, 10), (1, true, 20), (1, false, 300), (1, false, 300), (2, true, 50)]),
         (
             "runs/a-s1",
