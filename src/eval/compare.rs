@@ -3,7 +3,7 @@
 //! method: their per-seed success rates give mean ± std (sample std, as the paper reports), and
 //! their pooled rollouts a 95 % Wilson interval. Every number comes from the per-rollout records.
 
-use super::report::{atomic_write, wilson};
+use super::report::{atomic_write, tasks_label, wilson};
 use crate::viz::plot::{BarGroup, Chart, save_chart};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -140,7 +140,7 @@ pub fn markdown(methods: &[Method]) -> String {
     counts.dedup();
     let mut s = String::from("| method | seeds |");
     for n in &counts {
-        s += &format!(" {n} task{} |", if *n > 1 { "s" } else { "" });
+        s += &format!(" {} |", tasks_label(*n));
     }
     s += "\n|---|---|";
     s += &"---|".repeat(counts.len());
@@ -191,7 +191,7 @@ pub fn write(methods: &[Method], out: &Path) -> Result<()> {
                     (m.label.clone(), 100.0 * c.mean, 100.0 * err)
                 })
                 .collect();
-            (format!("{n} task{}", if n > 1 { "s" } else { "" }), bars)
+            (tasks_label(n), bars)
         })
         .collect();
     save_chart(&out.join("compare.png"), "Success rate", "goal chain", "success %", Chart::Bars(&groups), [900, 450])

@@ -227,15 +227,7 @@ fn strip_frames(mut records: Vec<RolloutRecord>) -> Vec<RolloutRecord> {
 pub fn summary_line(r: &Report) -> String {
     r.by_tasks
         .iter()
-        .map(|t| {
-            format!(
-                "{} task{}: {:.1} % of {}",
-                t.n_tasks,
-                if t.n_tasks > 1 { "s" } else { "" },
-                100.0 * t.rate.rate,
-                t.rate.rollouts
-            )
-        })
+        .map(|t| format!("{}: {:.1} % of {}", report::tasks_label(t.n_tasks), 100.0 * t.rate.rate, t.rate.rollouts))
         .collect::<Vec<_>>()
         .join(" | ")
 }

@@ -19,6 +19,11 @@ pub const PAPER_TABLE3: [(&str, [f64; 3]); 6] = [
     ("DTAMP+Replanning", [87.4, 62.6, 38.1]),
 ];
 
+/// "1 task", "2 tasks", …
+pub fn tasks_label(n: u32) -> String {
+    format!("{n} task{}", if n == 1 { "" } else { "s" })
+}
+
 /// 95 % Wilson score interval of `k` successes in `n` trials (z = 1.96), as fractions.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {
     if n == 0 {
@@ -198,7 +203,7 @@ impl Report {
                 let paper = PAPER_TABLE3[4].1[(t.n_tasks as usize - 1).min(2)];
                 let half = 50.0 * (t.rate.ci95.1 - t.rate.ci95.0);
                 (
-                    format!("{} task{}", t.n_tasks, if t.n_tasks > 1 { "s" } else { "" }),
+                    tasks_label(t.n_tasks),
                     vec![
                         (format!("{} (ours)", self.agent), 100.0 * t.rate.rate, half),
                         ("DTAMP, paper (CALVIN)".to_string(), paper, 0.0),
