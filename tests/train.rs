@@ -14,6 +14,14 @@ fn tiny(name: &str) -> (Config, PathBuf) {
     (cfg, root)
 }
 
+/// libtorch's random generator is global to the process: tests that train hold this lock so that
+/// one's draws cannot interleave with another's (exact resume depends on it).
+static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn training() -> std::sync::MutexGuard<'static, ()> {
+    TRAINING.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn opts(root: &Path, steps: Option<usize>, resume: bool) -> TrainOpts {
     dtamp::nn::device::set_cpu_threads(1);
     TrainOpts {
@@ -28,6 +36,7 @@ fn opts(root: &Path, steps: Option<usize>, resume: bool) -> TrainOpts {
 
 #[test]
 fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
+    let _guard = training();
     let (cfg, root) = tiny("e2e");
     let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
     let run = &s.run_dir;
@@ -124,6 +133,7 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
 
 #[test]
 fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
+    let _guard = training();
     use burn::prelude::*;
     use dtamp::data::sampler::{PlayData, STATE_DIM, Sampler};
     use dtamp::nn::lmp::Lmp;
@@ -176,6 +186,7 @@ fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
 
 #[test]
 fn the_state_variant_trains_and_evaluates_end_to_end() {
+    let _guard = training();
     let (mut cfg, root) = tiny("state");
     std::fs::create_dir_all(&root).unwrap();
     let nn = dtamp::nn::config::TINY_TOML.replacen("obs = \"rgb\"", "obs = \"state\"", 1);

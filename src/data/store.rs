@@ -512,6 +512,26 @@ impl Dataset {
         })
     }
 
+    /// The recorded relative actions of frames `start..end`, which must lie in one episode (one
+    /// read instead of one per frame).
+    pub fn rel_actions(&self, start: usize, end: usize) -> Result<Vec<[f64; 7]>, StoreError> {
+        let (k, i) = self.locate(start).ok_or_else(|| self.out_of_range(start))?;
+        let n = end.saturating_sub(start);
+        if i + n > self.meta.episodes[k].len {
+            return Err(self.out_of_range(end - 1));
+        }
+        if let Some(ram) = &self.ram {
+            return Ok(ram[k].rel_actions[i..i + n].to_vec());
+        }
+        let path = self.dir.join(episode_file_name(self.meta.episodes[k].index));
+        let d = dataset(&self.files[k], "rel_actions", &path)?;
+        let a = d.read_slice::<f64, _, ndarray::Ix2>(s![i..i + n, ..]).map_err(h5err(&path))?;
+        if a.ncols() != 7 {
+            return Err(self.bad(&path, "rel_actions"));
+        }
+        Ok(a.rows().into_iter().map(|r| std::array::from_fn(|c| r[c])).collect())
+    }
+
     fn bad(&self, path: &Path, name: &str) -> StoreError {
         StoreError::Invalid { file: path.display().to_string(), message: format!("`{name}` has the wrong width") }
     }

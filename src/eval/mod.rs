@@ -133,14 +133,8 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64) -> DtampAgent
 /// The replay agent for `pairs` (their recorded actions, read from the dataset).
 pub fn replay_agent(ds: &Dataset, pairs: &[Pair]) -> Result<ReplayAgent> {
     let mut actions = vec![[0.0; 7]; ds.frames()];
-    let mut seen = vec![false; ds.frames()];
     for p in pairs {
-        for f in p.start..p.end {
-            if !seen[f] {
-                actions[f] = ds.low(f)?.rel_action;
-                seen[f] = true;
-            }
-        }
+        actions[p.start..p.end].copy_from_slice(&ds.rel_actions(p.start, p.end)?);
     }
     Ok(ReplayAgent::new(actions))
 }

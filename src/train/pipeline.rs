@@ -53,14 +53,25 @@ pub struct TrainSummary {
 
 /// The networks' configuration named by `train.nn`: an embedded one or a TOML file.
 pub fn nn_config(cfg: &Config) -> Result<NnConfig> {
+    let text = nn_config_text(cfg)?;
+    NnConfig::from_toml_str(&text, &format!("train.nn = {:?}", cfg.train.nn)).map_err(anyhow::Error::from)
+}
+
+/// The TOML text of `train.nn`: an embedded configuration by name, or the named file. A run keeps a
+/// copy (`nn.toml`), so it stays loadable when the embedded defaults change.
+pub fn nn_config_text(cfg: &Config) -> Result<String> {
+    use crate::nn::config::{CPU_TOML, PAPER_TOML, STATE_TOML, TINY_TOML};
     Ok(match cfg.train.nn.as_str() {
-        "cpu" => NnConfig::cpu(),
-        "paper" => NnConfig::paper(),
-        "tiny" => NnConfig::tiny(),
-        "state" => NnConfig::state(),
-        path => NnConfig::load(Path::new(path)).with_context(|| format!("train.nn = {path:?}"))?,
+        "cpu" => CPU_TOML.to_string(),
+        "paper" => PAPER_TOML.to_string(),
+        "tiny" => TINY_TOML.to_string(),
+        "state" => STATE_TOML.to_string(),
+        path => std::fs::read_to_string(path).with_context(|| format!("train.nn = {path:?}: cannot read the file"))?,
     })
 }
+
+/// The run file holding its network configuration.
+pub const NN_CONFIG_FILE: &str = "nn.toml";
 
 fn step_rng(seed: u64, stage: u64, step: usize) -> ChaCha8Rng {
     let mut r = ChaCha8Rng::seed_from_u64(seed ^ (stage << 56));
@@ -146,6 +157,7 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     drop(eps);
     seconds[0] = t0.elapsed().as_secs_f64();
     std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
+    std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;
     // The state normaliser of the training frames (state mode's input scaling, needed to act).
     std::fs::write(run_dir.join(STATE_NORMALIZER_FILE), serde_json::to_string(&data.state_normalizer())?)?;
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;

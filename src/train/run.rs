@@ -3,11 +3,12 @@
 
 use crate::agent::dtamp::DtampPolicy;
 use crate::config::Config;
+use crate::nn::config::NnConfig;
 use crate::nn::dtamp::Dtamp;
 use crate::nn::lmp::Lmp;
 use crate::nn::perception::MinMaxNormalizer;
 use crate::train::checkpoint;
-use crate::train::pipeline::{STATE_NORMALIZER_FILE, nn_config};
+use crate::train::pipeline::{NN_CONFIG_FILE, STATE_NORMALIZER_FILE, nn_config};
 use anyhow::{Context, Result, anyhow, bail};
 use burn::module::Module;
 use burn::prelude::*;
@@ -33,7 +34,9 @@ pub fn latest_checkpoint(run: &Path, stage: &str) -> Result<(u64, PathBuf)> {
 /// Loads the trained DTAMP networks and the frozen skill decoder of a run (inference copies).
 pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)> {
     let cfg = run_config(run)?;
-    let nn = nn_config(&cfg)?;
+    // The network configuration the run was trained with (runs without a copy: `train.nn`).
+    let nn_file = run.join(NN_CONFIG_FILE);
+    let nn = if nn_file.exists() { NnConfig::load(&nn_file)? } else { nn_config(&cfg)? };
     let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
     let (_, dtamp_ckpt) = latest_checkpoint(run, "dtamp")?;
     let dev = device.clone();
