@@ -65,8 +65,6 @@ pub struct DtampAgent {
     slots: Vec<Option<Slot>>,
     rng: ChaCha8Rng,
     name: String,
-    /// Reused host buffer for observation tensors.
-    buf: Vec<f32>,
 }
 
 fn to_vec(t: Tensor<2>) -> Result<Vec<f32>> {
@@ -94,7 +92,6 @@ impl DtampAgent {
             slots: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD7A3),
             name,
-            buf: Vec::new(),
         }
     }
 
@@ -103,31 +100,31 @@ impl DtampAgent {
     }
 
     /// A (B, 1, …) observation tensor.
-    fn obs_tensor(&mut self, obs: &[&Observation]) -> Obs {
+    fn obs_tensor(&self, obs: &[&Observation]) -> Obs {
         let (nn, dev) = (&self.policy.nn, &self.policy.device);
         let b = obs.len();
         match nn.obs {
             ObsMode::Rgb => {
                 let s = nn.image_size;
                 let n = 3 * s * s;
-                self.buf.resize(b * n, 0.0);
-                for (o, out) in obs.iter().zip(self.buf.chunks_mut(n)) {
+                let mut v = vec![0.0; b * n];
+                for (o, out) in obs.iter().zip(v.chunks_mut(n)) {
                     normalize_chw(&o.image, s, out);
                 }
-                Obs::Rgb(Tensor::from_data(TensorData::new(self.buf.clone(), [b, 1, 3, s, s]), dev))
+                Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, 1, 3, s, s]), dev))
             }
             ObsMode::State => {
-                self.buf.resize(b * STATE_DIM, 0.0);
-                for (o, out) in obs.iter().zip(self.buf.chunks_mut(STATE_DIM)) {
+                let mut v = vec![0.0; b * STATE_DIM];
+                for (o, out) in obs.iter().zip(v.chunks_mut(STATE_DIM)) {
                     self.policy.state_norm.apply_into(&o.state, out);
                 }
-                Obs::State(Tensor::from_data(TensorData::new(self.buf.clone(), [b, 1, STATE_DIM]), dev))
+                Obs::State(Tensor::from_data(TensorData::new(v, [b, 1, STATE_DIM]), dev))
             }
         }
     }
 
     /// g(s) rows for observations.
-    fn encode(&mut self, obs: &[&Observation]) -> Result<Vec<Vec<f32>>> {
+    fn encode(&self, obs: &[&Observation]) -> Result<Vec<Vec<f32>>> {
         let t = self.obs_tensor(obs);
         to_vec(self.policy.dtamp.encode(&t).squeeze_dim::<2>(1)).map(|v| rows(&v, obs.len()))
     }

@@ -15,6 +15,15 @@ struct Manifest {
 }
 
 /// FNV-1a 64-bit hash of a byte slice.
+/// The model file inside a checkpoint folder.
+pub const MODEL_FILE: &str = "model.bpk";
+
+/// Loads the weights of checkpoint `ckpt` into `model` (same architecture); errors name the file.
+pub fn load_model<M: burn::module::Module>(model: M, ckpt: &Path) -> Result<M> {
+    let file = ckpt.join(MODEL_FILE);
+    model.try_load_file(&file).map_err(|e| anyhow::anyhow!("{}: {e:?}", file.display()))
+}
+
 pub fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {

@@ -252,9 +252,7 @@ fn train_lmp(
     let mut trainer = lmp_trainer(Lmp::new(nn, &dev), nn.dtamp.adam_eps);
     let mut start = 0;
     if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
-        let model = Lmp::new(nn, &dev)
-            .try_load_file(p.join("model.bpk"))
-            .map_err(|e| anyhow::anyhow!("{}: {e:?}", p.join("model.bpk").display()))?;
+        let model = checkpoint::load_model(Lmp::new(nn, &dev), p)?;
         let mut tr = lmp_trainer(model, nn.dtamp.adam_eps).load_optimizer(&p.join("optim.bpk"))?;
         tr.updates = 0;
         Ok(tr)
@@ -393,9 +391,7 @@ fn train_dtamp(
     let mut trainer = dtamp_trainer(Dtamp::new(nn, &dev));
     let mut start = 0;
     if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
-        let model = Dtamp::new(nn, &dev)
-            .try_load_file(p.join("model.bpk"))
-            .map_err(|e| anyhow::anyhow!("{}: {e:?}", p.join("model.bpk").display()))?;
+        let model = checkpoint::load_model(Dtamp::new(nn, &dev), p)?;
         dtamp_trainer(model).load_optimizer(&p.join("optim.bpk"))
     })? {
         start = step;
@@ -499,7 +495,11 @@ fn save_trainer<M: Module>(
     trainer: &crate::nn::trainer::Trainer<M>,
 ) -> Result<()> {
     checkpoint::save(dir, step as u64 + 1, t.keep_checkpoints, |d| {
-        trainer.model.clone().save_file(d.join("model.bpk")).map_err(|e| anyhow::anyhow!("saving the model: {e:?}"))?;
+        trainer
+            .model
+            .clone()
+            .save_file(d.join(checkpoint::MODEL_FILE))
+            .map_err(|e| anyhow::anyhow!("saving the model: {e:?}"))?;
         trainer.save_optimizer(&d.join("optim.bpk"))
     })?;
     Ok(())

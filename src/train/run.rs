@@ -10,7 +10,6 @@ use crate::nn::perception::MinMaxNormalizer;
 use crate::train::checkpoint;
 use crate::train::pipeline::{NN_CONFIG_FILE, STATE_NORMALIZER_FILE, nn_config};
 use anyhow::{Context, Result, anyhow, bail};
-use burn::module::Module;
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -39,12 +38,8 @@ pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)>
     let nn = if nn_file.exists() { NnConfig::load(&nn_file)? } else { nn_config(&cfg)? };
     let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
     let (_, dtamp_ckpt) = latest_checkpoint(run, "dtamp")?;
-    let dev = device.clone();
-    let lmp_file = lmp_ckpt.join("model.bpk");
-    let lmp = Lmp::new(&nn, &dev).try_load_file(&lmp_file).map_err(|e| anyhow!("{}: {e:?}", lmp_file.display()))?;
-    let dtamp_file = dtamp_ckpt.join("model.bpk");
-    let dtamp =
-        Dtamp::new(&nn, &dev).try_load_file(&dtamp_file).map_err(|e| anyhow!("{}: {e:?}", dtamp_file.display()))?;
+    let lmp = checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?;
+    let dtamp = checkpoint::load_model(Dtamp::new(&nn, device), &dtamp_ckpt)?;
     let norm_file = run.join(STATE_NORMALIZER_FILE);
     let state_norm: MinMaxNormalizer = match std::fs::read_to_string(&norm_file) {
         Ok(text) => serde_json::from_str(&text).with_context(|| format!("reading {}", norm_file.display()))?,
