@@ -72,15 +72,38 @@ pub struct EvaluateArgs {
     /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// dtamp, dtamp_replan, dtamp_no_planner or replay (default: eval.agent).
+    /// dtamp, dtamp_replan, dtamp_no_planner, gcbc, play_lmp or replay (default: eval.agent; runs
+    /// of the gcbc and play_lmp methods use their own agent).
     #[arg(long)]
     pub agent: Option<String>,
+    /// Planner ablation: config, ddpm, ddim or paper_eq10 (default: eval.sampler).
+    #[arg(long)]
+    pub sampler: Option<String>,
+    /// Planner ablation: DDIM reverse steps k.
+    #[arg(long)]
+    pub ddim_steps: Option<usize>,
+    /// Planner ablation: minimum-temporal-distance guidance on or off.
+    #[arg(long)]
+    pub guidance: Option<Toggle>,
+    /// Planner ablation: Δ_target / Δ_max of the guidance, in (0, 1] (turns the guidance on).
+    #[arg(long)]
+    pub delta_target: Option<f64>,
+    /// Robustness: probability of a random action per step (default: the run's sim.random_action_prob).
+    #[arg(long)]
+    pub random_action_prob: Option<f64>,
     /// Simulator worker threads (default: eval.workers).
     #[arg(long)]
     pub workers: Option<usize>,
     /// Only pairs whose target tasks include this one (e.g. open_drawer).
     #[arg(long)]
     pub only_task: Option<String>,
+}
+
+/// `on` / `off`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Toggle {
+    On,
+    Off,
 }
 
 #[derive(Args, Debug)]
@@ -132,6 +155,21 @@ pub struct TrainArgs {
     /// Continue from the run's last valid checkpoints (and an unfinished collection).
     #[arg(long)]
     pub resume: bool,
+    /// What to train: dtamp, dtamp_no_lmp, dtamp_no_recon, dtamp_no_gcil, gcbc or play_lmp
+    /// (default: train.method). Another method than dtamp trains into OUT/<run>-<method>.
+    #[arg(long)]
+    pub method: Option<String>,
+    /// Run name (default: train.run).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Train (and evaluate) this many seeds, --seed, --seed + 1, …, into OUT/<run>-s<seed>, then
+    /// compare them (mean ± std over seeds) in OUT/<run>-seeds/.
+    #[arg(long, default_value_t = 1)]
+    pub seeds: usize,
+    /// Robustness experiment: collect and evaluate with this probability of a random action
+    /// (sets sim.random_action_prob; the dataset and the run get a -p<prob> suffix).
+    #[arg(long)]
+    pub random_action_prob: Option<f64>,
 }
 
 #[derive(Args, Debug)]
@@ -150,6 +188,9 @@ pub struct CollectArgs {
     /// Continue an interrupted collection in --out from its complete episodes.
     #[arg(long)]
     pub resume: bool,
+    /// Robustness: probability that a step executes a random action (default: sim.random_action_prob).
+    #[arg(long)]
+    pub random_action_prob: Option<f64>,
     #[command(flatten)]
     pub config: ConfigArg,
 }
@@ -243,7 +284,29 @@ pub fn write_png(path: &Path, size: u32, rgb: &[u8]) -> Result<()> {
 }
 
 fn calvin_train(a: &TrainArgs) -> Result<()> {
-    let cfg = Config::load_or_default(a.config.config.as_deref())?;
+    let mut cfg = Config::load_or_default(a.config.config.as_deref())?;
+    if let Some(r) = &a.run {
+        cfg.train.run = r.clone();
+    }
+    if let Some(m) = &a.method {
+        cfg.train.method = crate::config::Method::parse(m).map_err(anyhow::Error::msg)?;
+        if cfg.train.method != crate::config::Method::Dtamp && a.run.is_none() {
+            cfg.train.run = format!("{}-{}", cfg.train.run, cfg.train.method.name());
+        }
+    }
+    if let Some(p) = a.random_action_prob {
+        if !(0.0..=1.0).contains(&p) {
+            anyhow::bail!("--random-action-prob {p}: must be a probability in [0, 1]");
+        }
+        cfg.sim.random_action_prob = p;
+        if p > 0.0 {
+            cfg.train.dataset = format!("{}-p{p}", cfg.train.dataset);
+            cfg.train.run = format!("{}-p{p}", cfg.train.run);
+        }
+    }
+    if a.seeds == 0 {
+        anyhow::bail!("--seeds must be ≥ 1");
+    }
     let spec: crate::nn::device::DeviceSpec = a.device.parse()?;
     crate::train::pipeline::nn_config(&cfg)?;
     let opts = crate::train::pipeline::TrainOpts {
@@ -254,14 +317,28 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
         resume: a.resume,
         show_progress: true,
     };
-    let s = crate::train::pipeline::calvin_train(&cfg, &opts)?;
+    if a.seeds == 1 {
+        print_summary(&crate::train::pipeline::calvin_train(&cfg, &opts)?);
+        return Ok(());
+    }
+    let (runs, compare) = crate::train::pipeline::calvin_train_seeds(&cfg, &opts, a.seeds)?;
+    for s in &runs {
+        print_summary(s);
+    }
+    if let Some(dir) = compare {
+        print!("{}", std::fs::read_to_string(dir.join("compare.md"))?);
+        println!("seed comparison: {}", dir.join("compare.md").display());
+    }
+    Ok(())
+}
+
+fn print_summary(s: &crate::train::pipeline::TrainSummary) {
+    let fl = |x: Option<(f64, f64)>| x.map_or("skipped".to_string(), |(a, b)| format!("{a:.4} → {b:.4}"));
     println!(
-        "run {}: LMP loss {:.4} → {:.4}, DTAMP loss {:.4} → {:.4}; data {:.0} s, LMP {:.0} s, labels {:.0} s, DTAMP {:.0} s (data wait {:.1} %)",
+        "run {}: LMP loss {}, DTAMP loss {}; data {:.0} s, LMP {:.0} s, labels {:.0} s, DTAMP {:.0} s (data wait {:.1} %)",
         s.run_dir.display(),
-        s.lmp_first_last.0,
-        s.lmp_first_last.1,
-        s.dtamp_first_last.0,
-        s.dtamp_first_last.1,
+        fl(s.lmp_first_last),
+        fl(s.dtamp_first_last),
         s.seconds[0],
         s.seconds[1],
         s.seconds[2],
@@ -271,7 +348,6 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
     if let Some(e) = &s.eval {
         println!("evaluation ({:.0} s): {e}; report in {}", s.seconds[4], s.run_dir.join("eval/report.md").display());
     }
-    Ok(())
 }
 
 fn device(s: &str) -> Result<burn::prelude::Device> {
@@ -290,6 +366,21 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
         agent,
         workers: a.workers,
         only_task: a.only_task.clone(),
+        planner: crate::eval::PlannerOverrides {
+            sampler: a
+                .sampler
+                .as_deref()
+                .map(|v| {
+                    toml::Value::String(v.into()).try_into::<crate::config::EvalSampler>().map_err(|_| {
+                        anyhow::anyhow!("--sampler {v}: unknown sampler; choose config, ddpm, ddim or paper_eq10")
+                    })
+                })
+                .transpose()?,
+            ddim_steps: a.ddim_steps,
+            guidance: a.guidance.map(|g| g == Toggle::On),
+            delta_target: a.delta_target,
+        },
+        random_action_prob: a.random_action_prob,
         seed: a.run.seed,
         device: device(&a.run.device)?,
         show_progress: true,
@@ -314,7 +405,13 @@ fn dump_milestones(a: &DumpArgs) -> Result<()> {
 }
 
 fn collect(a: &CollectArgs) -> Result<()> {
-    let cfg = Config::load_or_default(a.config.config.as_deref())?;
+    let mut cfg = Config::load_or_default(a.config.config.as_deref())?;
+    if let Some(p) = a.random_action_prob {
+        if !(0.0..=1.0).contains(&p) {
+            anyhow::bail!("--random-action-prob {p}: must be a probability in [0, 1]");
+        }
+        cfg.sim.random_action_prob = p;
+    }
     let frames = a.frames.unwrap_or(cfg.collect.frames);
     let workers = a.workers.unwrap_or(cfg.collect.workers);
     println!(

@@ -44,8 +44,14 @@ pub enum AgentKind {
     DtampReplan,
     /// DTAMP without the planner: the actor aims straight at the goal image (an ablation).
     DtampNoPlanner,
-    /// Re-executes the pair's recorded actions: a check of the harness itself.
+    /// Re-executes the pair's recorded actions: a check of the harness itself, and the open-loop
+    /// baseline of the robustness experiment (a plan replayed without feedback).
     Replay,
+    /// Goal-conditioned behaviour cloning (a `gcbc` run): raw actions every step toward the goal.
+    Gcbc,
+    /// Play-LMP (a `play_lmp` run): a skill z ~ p(z | s, g) from the proposal prior every
+    /// `skill_duration` steps (TACO-RL's protocol), decoded into actions.
+    PlayLmp,
 }
 
 impl AgentKind {
@@ -55,13 +61,90 @@ impl AgentKind {
             AgentKind::DtampReplan => "dtamp_replan",
             AgentKind::DtampNoPlanner => "dtamp_no_planner",
             AgentKind::Replay => "replay",
+            AgentKind::Gcbc => "gcbc",
+            AgentKind::PlayLmp => "play_lmp",
         }
     }
 
     pub fn parse(s: &str) -> Result<AgentKind, String> {
-        toml::Value::String(s.to_string())
-            .try_into::<AgentKind>()
-            .map_err(|_| format!("unknown agent `{s}`; choose dtamp, dtamp_replan, dtamp_no_planner or replay"))
+        toml::Value::String(s.to_string()).try_into::<AgentKind>().map_err(|_| {
+            format!("unknown agent `{s}`; choose dtamp, dtamp_replan, dtamp_no_planner, gcbc, play_lmp or replay")
+        })
+    }
+}
+
+/// What `calvin-train` trains (`train.method`, `--method`): DTAMP, its ablations, or a baseline.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Play-LMP pretraining → skill labels → DTAMP (the paper's CALVIN method).
+    #[default]
+    Dtamp,
+    /// DTAMP−LMP: no skill model; the actor outputs the raw 7-d action of each milestone frame.
+    DtampNoLmp,
+    /// DTAMP−Recon: no decoder (reconstruction) loss.
+    DtampNoRecon,
+    /// DTAMP−GCIL: the milestone encoders learn from the reconstruction loss only (the goal codes
+    /// are detached in the actor, critic and diffusion losses).
+    DtampNoGcil,
+    /// Goal-conditioned behaviour cloning: the same perception, raw actions, hindsight goals.
+    Gcbc,
+    /// Play-LMP alone (its proposal prior acts at evaluation).
+    PlayLmp,
+}
+
+impl Method {
+    pub const ALL: [Method; 6] =
+        [Method::Dtamp, Method::DtampNoLmp, Method::DtampNoRecon, Method::DtampNoGcil, Method::Gcbc, Method::PlayLmp];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Dtamp => "dtamp",
+            Method::DtampNoLmp => "dtamp_no_lmp",
+            Method::DtampNoRecon => "dtamp_no_recon",
+            Method::DtampNoGcil => "dtamp_no_gcil",
+            Method::Gcbc => "gcbc",
+            Method::PlayLmp => "play_lmp",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<Method, String> {
+        Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+            format!("unknown method `{s}`; choose {}", names.join(", "))
+        })
+    }
+
+    /// Whether the method pretrains Play-LMP (and, for DTAMP, labels skills with it).
+    pub fn uses_lmp(self) -> bool {
+        matches!(self, Method::Dtamp | Method::DtampNoRecon | Method::DtampNoGcil | Method::PlayLmp)
+    }
+
+    /// Whether the method trains the DTAMP networks (every method but Play-LMP).
+    pub fn trains_dtamp(self) -> bool {
+        self != Method::PlayLmp
+    }
+
+    /// The networks a run of this method trains, from the configured ones: raw-action methods get
+    /// a 7-d actor output, DTAMP−Recon no decoder loss, DTAMP−GCIL detached goal codes.
+    pub fn networks(self, base: &crate::nn::config::NnConfig) -> crate::nn::config::NnConfig {
+        let mut nn = base.clone();
+        match self {
+            Method::DtampNoLmp | Method::Gcbc => nn.actor.act_dim = nn.lmp.action_dim,
+            Method::DtampNoRecon => nn.dtamp.decoder_coeff = 0.0,
+            Method::DtampNoGcil => nn.dtamp.gcil = false,
+            Method::Dtamp | Method::PlayLmp => {}
+        }
+        nn
+    }
+
+    /// The agent that evaluates a run of this method by default.
+    pub fn default_agent(self, configured: AgentKind) -> AgentKind {
+        match self {
+            Method::Gcbc => AgentKind::Gcbc,
+            Method::PlayLmp => AgentKind::PlayLmp,
+            _ => configured,
+        }
     }
 }
 
@@ -115,6 +198,16 @@ pub struct EvalConfig {
     pub workers: usize,
     /// Rollouts written as animated GIFs into eval/.
     pub gif_rollouts: usize,
+    /// Ablations of the planner at evaluation; absent = the networks' `[planner]` values.
+    /// DDIM reverse steps k (with `sampler = "ddim"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ddim_steps: Option<usize>,
+    /// Minimum-temporal-distance guidance on or off (paper Table 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guidance: Option<bool>,
+    /// Δ_target / Δ_max of the guidance (paper Table 4: 0.1 and 1.0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_target: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
@@ -150,6 +243,10 @@ pub struct TrainConfig {
     /// Evaluate the finished run with `[eval]` (a failure there is reported; the run is kept).
     #[serde(default = "yes")]
     pub evaluate: bool,
+    /// What is trained: "dtamp" (default), "dtamp_no_lmp", "dtamp_no_recon", "dtamp_no_gcil",
+    /// "gcbc" or "play_lmp" (`--method` overrides).
+    #[serde(default)]
+    pub method: Method,
 }
 
 fn yes() -> bool {
@@ -200,6 +297,10 @@ pub struct SimConfig {
     pub workspace_max: [f64; 3],
     /// Physics steps after a reset so that placed blocks come to rest.
     pub settle_steps: usize,
+    /// Robustness experiment (paper Table 5): with this probability a control step executes a
+    /// uniformly random action instead of the commanded one (collection and evaluation).
+    #[serde(default)]
+    pub random_action_prob: f64,
 }
 
 /// Camera image sizes (`[render]`).
@@ -278,6 +379,9 @@ impl Config {
                 );
             }
         }
+        if !(0.0..=1.0).contains(&s.random_action_prob) {
+            return bad("sim.random_action_prob", s.random_action_prob.to_string(), "must be a probability in [0, 1]");
+        }
         for (key, v) in
             [("render.static_size", self.render.static_size), ("render.gripper_size", self.render.gripper_size)]
         {
@@ -297,6 +401,12 @@ impl Config {
         }
         if !(e.delta.is_finite() && e.delta > 0.0) {
             return bad("eval.delta", e.delta.to_string(), "must be a positive finite number");
+        }
+        if e.ddim_steps == Some(0) {
+            return bad("eval.ddim_steps", "0".into(), "must be ≥ 1");
+        }
+        if let Some(d) = e.delta_target.filter(|d| !(d.is_finite() && *d > 0.0 && *d <= 1.0)) {
+            return bad("eval.delta_target", d.to_string(), "Δ_target / Δ_max must be in (0, 1]");
         }
         for (key, v) in [
             ("eval.tau_lim", e.tau_lim),

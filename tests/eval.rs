@@ -83,6 +83,8 @@ fn bad_input_gives_clear_errors() {
         agent: Some(AgentKind::Dtamp),
         workers: Some(1),
         only_task: None,
+        planner: Default::default(),
+        random_action_prob: None,
         seed: 0,
         device: dtamp::nn::device::DeviceSpec::Cpu.device(),
         show_progress: false,
@@ -140,4 +142,32 @@ fn compare_builds_the_table_from_per_rollout_records() {
     dtamp::eval::compare::write(&methods, &dir.join("out")).unwrap();
     assert!(dir.join("out/compare.png").exists() && dir.join("out/compare.json").exists());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn random_actions_break_the_open_loop_replay() {
+    let ds = Dataset::open(dataset()).unwrap();
+    let mut cfg = tiny();
+    cfg.eval.tasks = vec![1];
+    cfg.eval.rollouts = 12;
+    cfg.eval.horizons = cfg.collect.pair_max_len;
+    cfg.eval.batch = 6;
+    let pairs = select_pairs(&ds, &cfg.eval, None).unwrap();
+    let run = |cfg: &Config| {
+        let mut agent = replay_agent(&ds, &pairs).unwrap();
+        let records = run_rollouts(cfg, &ds, &specs(&pairs, &cfg.eval, 0), &mut agent, false).unwrap();
+        records.iter().map(|r| (r.success, r.steps)).collect::<Vec<_>>()
+    };
+    let clean = run(&cfg);
+    cfg.sim.random_action_prob = 0.5;
+    let noisy = run(&cfg);
+    assert_eq!(noisy, run(&cfg), "the perturbation is deterministic per pair");
+    let wins = |v: &[(bool, usize)]| v.iter().filter(|r| r.0).count();
+    assert!(wins(&clean) * 100 >= 90 * clean.len(), "clean replay: {} of {}", wins(&clean), clean.len());
+    assert!(
+        wins(&noisy) < wins(&clean),
+        "an open-loop replay must lose successes when half the actions are random: {} vs {}",
+        wins(&noisy),
+        wins(&clean)
+    );
 }

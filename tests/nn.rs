@@ -173,14 +173,27 @@ fn group_norms(model: &Dtamp, loss: Tensor<1>) -> Vec<(&'static str, f64)> {
     ]
 }
 
-#[test]
-fn gradients_reach_exactly_the_reference_destinations() {
-    let cfg = NnConfig::tiny();
-    assert_eq!(cfg.dtamp.warmup_updates, 0, "the Q term must be active");
+const GROUPS: [&str; 8] = [
+    "actor.perception",
+    "actor.encoder",
+    "actor.head",
+    "critic.perception",
+    "critic.encoder",
+    "critic.heads",
+    "planner",
+    "decoder",
+];
+
+/// Asserts that each named loss term of `cfg`'s objective has gradients in exactly the listed
+/// parameter groups; "gcbc" is the behaviour-cloning baseline's loss.
+fn assert_destinations(cfg: &NnConfig, expect: &[(&str, &[&str])]) {
     let device = train_device();
-    let model = Dtamp::new(&cfg, &device);
-    let batch = dtamp_batch(&cfg, &device, &mut rng(3));
+    let model = Dtamp::new(cfg, &device);
+    let batch = dtamp_batch(cfg, &device, &mut rng(3));
     let term = |name: &str| {
+        if name == "gcbc" {
+            return model.gcbc_loss(&batch, &mut rng(4)).unwrap();
+        }
         let l = model.losses(&batch, 0, &mut rng(4)).unwrap();
         match name {
             "bc" => l.bc,
@@ -191,27 +204,9 @@ fn gradients_reach_exactly_the_reference_destinations() {
             _ => unreachable!(),
         }
     };
-    let all = [
-        "actor.perception",
-        "actor.encoder",
-        "actor.head",
-        "critic.perception",
-        "critic.encoder",
-        "critic.heads",
-        "planner",
-        "decoder",
-    ];
-    let expect: [(&str, &[&str]); 5] = [
-        ("bc", &["actor.perception", "actor.encoder", "actor.head"]),
-        ("q", &["actor.perception", "actor.encoder", "actor.head"]),
-        ("critic", &["critic.perception", "critic.encoder", "critic.heads"]),
-        ("diffusion", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "planner"]),
-        ("decoder", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "decoder"]),
-    ];
     for (loss, reached) in expect {
-        let norms = group_norms(&model, term(loss));
-        for (group, n) in norms {
-            assert!(all.contains(&group));
+        for (group, n) in group_norms(&model, term(loss)) {
+            assert!(GROUPS.contains(&group));
             if reached.contains(&group) {
                 assert!(n > 0.0, "{loss} must reach {group}");
             } else {
@@ -219,6 +214,40 @@ fn gradients_reach_exactly_the_reference_destinations() {
             }
         }
     }
+}
+
+#[test]
+fn gradients_reach_exactly_the_reference_destinations() {
+    let cfg = NnConfig::tiny();
+    assert_eq!(cfg.dtamp.warmup_updates, 0, "the Q term must be active");
+    assert_destinations(
+        &cfg,
+        &[
+            ("bc", &["actor.perception", "actor.encoder", "actor.head"]),
+            ("q", &["actor.perception", "actor.encoder", "actor.head"]),
+            ("critic", &["critic.perception", "critic.encoder", "critic.heads"]),
+            ("diffusion", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "planner"]),
+            ("decoder", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "decoder"]),
+            ("gcbc", &["actor.perception", "actor.encoder", "actor.head"]),
+        ],
+    );
+}
+
+#[test]
+fn without_gcil_the_milestone_encoders_learn_from_reconstruction_only() {
+    let cfg = dtamp::config::Method::DtampNoGcil.networks(&NnConfig::tiny());
+    assert!(!cfg.dtamp.gcil);
+    assert_destinations(
+        &cfg,
+        &[
+            // The state path still trains each side's perception; the goal codes are detached.
+            ("bc", &["actor.perception", "actor.head"]),
+            ("q", &["actor.perception", "actor.head"]),
+            ("critic", &["critic.perception", "critic.heads"]),
+            ("diffusion", &["planner"]),
+            ("decoder", &["actor.perception", "actor.encoder", "critic.perception", "critic.encoder", "decoder"]),
+        ],
+    );
 }
 
 #[test]

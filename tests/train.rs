@@ -44,7 +44,7 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
         assert!(run.join(f).exists(), "{f} written");
     }
     assert!(Path::new(&cfg.train.dataset).join("dataset.h5").exists(), "the missing dataset was collected");
-    assert!(s.lmp_first_last.0.is_finite() && s.dtamp_first_last.1.is_finite());
+    assert!(s.lmp_first_last.unwrap().0.is_finite() && s.dtamp_first_last.unwrap().1.is_finite());
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     assert!(metrics.lines().any(|l| l.contains("\"stage\":\"dtamp\"") && l.contains("decoder")));
 
@@ -90,6 +90,31 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let tile = 2 * cfg.collect.static_size + 6;
     let h = dtamp::nn::config::NnConfig::tiny().diffusion.horizon;
     assert!(img.width() >= (tile * (h as u32 + 1)), "start, H−1 milestones and the goal in the top row");
+
+    // Planner ablations get their own label and report folder.
+    let ablation = dtamp::eval::EvalOpts {
+        run: run.clone(),
+        out: None,
+        dataset: None,
+        rollouts: Some(1),
+        tasks: None,
+        agent: None,
+        workers: Some(1),
+        only_task: None,
+        planner: dtamp::eval::PlannerOverrides {
+            sampler: Some(dtamp::config::EvalSampler::Ddpm),
+            delta_target: Some(0.1),
+            ..Default::default()
+        },
+        random_action_prob: None,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    };
+    let r = dtamp::eval::evaluate(&ablation).unwrap();
+    let n = dtamp::nn::config::NnConfig::tiny().diffusion.steps;
+    assert_eq!(r.agent, format!("DTAMP [DDPM-{n}, guidance Δ_target 0.1]"));
+    assert!(run.join(format!("eval-ddpm-{n}-guidance-target-0.1/report.json")).exists());
 
     // An interrupted run (stopped after 10 DTAMP updates) resumed to 16 equals the uninterrupted one.
     let (mut cfg2, root2) = tiny("resume");
@@ -196,11 +221,106 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
     cfg.train.nn = nn_path.display().to_string();
     cfg.train.run = "state".into();
     let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
-    assert!(s.dtamp_first_last.1.is_finite());
+    assert!(s.dtamp_first_last.unwrap().1.is_finite());
     let norm = std::fs::read_to_string(s.run_dir.join("state_normalizer.json")).unwrap();
     assert!(norm.contains("min") && norm.contains("max"), "the run keeps its state normaliser");
     assert!(!s.run_dir.join("reconstructions.png").exists(), "no decoder in state mode");
     assert!(s.eval.is_some(), "the state-mode agent was evaluated");
     assert!(s.run_dir.join("eval/report.json").exists());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn every_method_trains_and_evaluates_end_to_end() {
+    use dtamp::config::Method;
+    let _guard = training();
+    let (mut cfg, root) = tiny("methods");
+    cfg.train.lmp_steps = 6;
+    cfg.train.dtamp_steps = 8;
+    cfg.eval.rollouts = 2;
+    let expect = [
+        (Method::DtampNoLmp, "DTAMP−LMP"),
+        (Method::DtampNoRecon, "DTAMP−Recon"),
+        (Method::DtampNoGcil, "DTAMP−GCIL"),
+        (Method::Gcbc, "GCBC"),
+        (Method::PlayLmp, "Play-LMP"),
+    ];
+    let mut reports = Vec::new();
+    for (method, agent) in expect {
+        cfg.train.method = method;
+        cfg.train.run = method.name().into();
+        let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
+        let run = &s.run_dir;
+        assert_eq!(s.lmp_first_last.is_some(), method.uses_lmp(), "{agent}: the LMP stage");
+        assert_eq!(s.dtamp_first_last.is_some(), method.trains_dtamp(), "{agent}: the DTAMP stage");
+        assert_eq!(run.join("checkpoints/lmp").exists(), method.uses_lmp(), "{agent}");
+        assert_eq!(run.join("checkpoints/dtamp").exists(), method.trains_dtamp(), "{agent}");
+        let decoder_trained = matches!(method, Method::DtampNoLmp | Method::DtampNoGcil);
+        assert_eq!(run.join("reconstructions.png").exists(), decoder_trained, "{agent}: reconstructions");
+        let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+        if method == Method::Gcbc {
+            assert!(metrics.contains("\"stage\":\"gcbc\"") && !metrics.contains("critic"), "GCBC trains BC only");
+        }
+        assert!(s.eval.is_some(), "{agent} was evaluated");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("eval/report.json")).unwrap()).unwrap();
+        assert_eq!(report["agent"].as_str().unwrap(), agent);
+        let rollouts = report["rollouts"].as_array().unwrap();
+        assert_eq!(rollouts.len(), 2, "{agent}");
+        let plans = rollouts[0]["plans"].as_u64().unwrap();
+        match method {
+            // GCBC never plans; Play-LMP draws a skill from its prior every 16 steps.
+            Method::Gcbc => assert_eq!(plans, 0),
+            Method::PlayLmp => {
+                assert!(plans >= 1 && plans as usize <= rollouts[0]["steps"].as_u64().unwrap() as usize / 16 + 1)
+            }
+            _ => assert!(plans >= 1),
+        }
+        reports.push(run.clone());
+    }
+    // A Play-LMP run cannot be evaluated as DTAMP, and a DTAMP−LMP run has no Play-LMP model.
+    let eo = |run: &Path, agent| dtamp::eval::EvalOpts {
+        run: run.to_path_buf(),
+        out: None,
+        dataset: None,
+        rollouts: Some(1),
+        tasks: None,
+        agent: Some(agent),
+        workers: Some(1),
+        only_task: None,
+        planner: Default::default(),
+        random_action_prob: None,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    };
+    let err = format!("{:#}", dtamp::eval::evaluate(&eo(&reports[4], dtamp::config::AgentKind::Dtamp)).unwrap_err());
+    assert!(err.contains("play_lmp") && err.contains("no DTAMP networks"), "{err}");
+    let err = format!("{:#}", dtamp::eval::evaluate(&eo(&reports[0], dtamp::config::AgentKind::PlayLmp)).unwrap_err());
+    assert!(err.contains("dtamp_no_lmp") && err.contains("no Play-LMP"), "{err}");
+    // The comparison holds one row per method.
+    let methods = dtamp::eval::compare::compare(&reports).unwrap();
+    assert_eq!(methods.len(), reports.len());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn seeds_train_separately_and_are_compared_as_one_method() {
+    let _guard = training();
+    let (mut cfg, root) = tiny("seeds");
+    // Play-LMP: the cheapest method with an evaluation.
+    cfg.train.method = dtamp::config::Method::PlayLmp;
+    cfg.train.lmp_steps = 4;
+    cfg.eval.rollouts = 2;
+    let (runs, compare) = dtamp::train::pipeline::calvin_train_seeds(&cfg, &opts(&root, None, false), 2).unwrap();
+    let names: Vec<String> = runs.iter().map(|r| r.run_dir.file_name().unwrap().to_string_lossy().into()).collect();
+    assert_eq!(names, ["tiny-s3", "tiny-s4"], "runs are named by seed (opts seed 3)");
+    let dir = compare.expect("both seeds were evaluated");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("compare.json")).unwrap()).unwrap();
+    let methods = json.as_array().unwrap();
+    assert_eq!(methods.len(), 1, "two seeds of one method are one row: {json}");
+    assert_eq!(methods[0]["seeds"].as_array().unwrap().len(), 2);
+    assert!(dir.join("compare.md").exists() && dir.join("compare.png").exists());
     let _ = std::fs::remove_dir_all(&root);
 }

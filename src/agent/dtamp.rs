@@ -5,17 +5,20 @@
 //!    for a skill z = π_ψ(s, g^a_k);
 //! 3. the frozen Play-LMP skill decoder turns (frames since the skill started, z) into a 7-d action.
 //!
+//! Without a skill decoder (DTAMP−LMP and GCBC runs) the actor's output is the raw 7-d action and
+//! the actor is asked every step.
+//!
 //! [`PlanMode`]: plan once, re-plan the rest from g(s) to g_goal whenever a milestone is reached
 //! (DTAMP + Replanning), or no planner at all (the only milestone is g_goal).
 //! All network calls are batched over the active rollouts.
 
 use super::milestones::{MilestoneTracker, TrackerParams, subsample};
-use super::{Agent, AgentTrace, Episode, Observation};
-use crate::data::augment::normalize_chw;
-use crate::data::sampler::STATE_DIM;
+use super::{
+    Agent, AgentTrace, Episode, Observation, SkillState, actions_from, decode_step, observation_tensor, rows, to_vec,
+};
 use crate::nn::config::{NnConfig, ObsMode, PlannerConfig};
 use crate::nn::dtamp::Dtamp;
-use crate::nn::lmp::{DecoderState, SkillDecoder};
+use crate::nn::lmp::SkillDecoder;
 use crate::nn::perception::{MinMaxNormalizer, Obs};
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
@@ -38,7 +41,8 @@ pub enum PlanMode {
 pub struct DtampPolicy {
     pub nn: NnConfig,
     pub dtamp: Dtamp,
-    pub skill_decoder: SkillDecoder,
+    /// The frozen Play-LMP decoder; `None` when the actor outputs raw actions.
+    pub skill_decoder: Option<SkillDecoder>,
     /// State mode's input scaling (the training frames' min–max).
     pub state_norm: MinMaxNormalizer,
     pub device: Device,
@@ -52,8 +56,8 @@ struct Slot {
     tracker: Option<MilestoneTracker>,
     /// The current skill z.
     z: Vec<f32>,
-    /// The skill decoder's recurrent state, one (hidden) row per layer; `None` right after a refresh.
-    hidden: Option<Vec<Vec<f32>>>,
+    /// The skill decoder's recurrent state; `None` right after a refresh.
+    hidden: SkillState,
     trace: AgentTrace,
 }
 
@@ -67,23 +71,20 @@ pub struct DtampAgent {
     name: String,
 }
 
-fn to_vec(t: Tensor<2>) -> Result<Vec<f32>> {
-    t.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading a network output: {e:?}"))
-}
-
-fn rows(v: &[f32], n: usize) -> Vec<Vec<f32>> {
-    let d = v.len() / n.max(1);
-    v.chunks(d.max(1)).map(|c| c.to_vec()).collect()
-}
-
 impl DtampAgent {
-    pub fn new(policy: DtampPolicy, planner: PlannerConfig, params: TrackerParams, mode: PlanMode, seed: u64) -> Self {
-        let name = match mode {
-            PlanMode::Once => "DTAMP",
-            PlanMode::Replan => "DTAMP + Replanning",
-            PlanMode::None => "DTAMP without planner",
+    /// The agent; `name` labels its reports (e.g. "DTAMP", "DTAMP−LMP", "GCBC").
+    pub fn new(
+        policy: DtampPolicy,
+        planner: PlannerConfig,
+        mut params: TrackerParams,
+        mode: PlanMode,
+        seed: u64,
+        name: &str,
+    ) -> Self {
+        if policy.skill_decoder.is_none() {
+            // A raw action lasts one step: the actor is asked again every step.
+            params.skill_duration = 1;
         }
-        .to_string();
         DtampAgent {
             policy,
             planner,
@@ -91,7 +92,16 @@ impl DtampAgent {
             mode,
             slots: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD7A3),
-            name,
+            name: name.to_string(),
+        }
+    }
+
+    /// The report label of a plan mode for a skill-decoding agent.
+    pub fn default_name(mode: PlanMode) -> &'static str {
+        match mode {
+            PlanMode::Once => "DTAMP",
+            PlanMode::Replan => "DTAMP + Replanning",
+            PlanMode::None => "DTAMP without planner",
         }
     }
 
@@ -101,26 +111,7 @@ impl DtampAgent {
 
     /// A (B, 1, …) observation tensor.
     fn obs_tensor(&self, obs: &[&Observation]) -> Obs {
-        let (nn, dev) = (&self.policy.nn, &self.policy.device);
-        let b = obs.len();
-        match nn.obs {
-            ObsMode::Rgb => {
-                let s = nn.image_size;
-                let n = 3 * s * s;
-                let mut v = vec![0.0; b * n];
-                for (o, out) in obs.iter().zip(v.chunks_mut(n)) {
-                    normalize_chw(&o.image, s, out);
-                }
-                Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, 1, 3, s, s]), dev))
-            }
-            ObsMode::State => {
-                let mut v = vec![0.0; b * STATE_DIM];
-                for (o, out) in obs.iter().zip(v.chunks_mut(STATE_DIM)) {
-                    self.policy.state_norm.apply_into(&o.state, out);
-                }
-                Obs::State(Tensor::from_data(TensorData::new(v, [b, 1, STATE_DIM]), dev))
-            }
-        }
+        observation_tensor(&self.policy.nn, &self.policy.state_norm, &self.policy.device, obs)
     }
 
     /// g(s) rows for observations.
@@ -256,35 +247,21 @@ impl Agent for DtampAgent {
             }
         }
 
-        // 4. The skill decoder's action for every slot, continuing each one's recurrent state.
-        let b = slots.len();
+        // 4. The action of every slot: the skill decoder's, continuing each one's recurrent
+        // state, or the actor's raw action.
         let frames = self.obs_tensor(obs);
-        let dev = self.policy.device.clone();
-        let zdim = self.slots[slots[0]].as_ref().expect("slot").z.len();
-        let z: Vec<f32> = slots.iter().flat_map(|&s| self.slots[s].as_ref().expect("slot").z.clone()).collect();
-        let z = Tensor::from_data(TensorData::new(z, [b, zdim]), &dev);
-        let (layers, hsize) = (self.policy.nn.lmp.decoder_layers, self.policy.nn.lmp.decoder_hidden);
-        let hidden: Vec<Tensor<2>> = (0..layers)
-            .map(|l| {
-                let mut v = Vec::with_capacity(b * hsize);
-                for &s in slots {
-                    match &self.slots[s].as_ref().expect("slot").hidden {
-                        Some(h) => v.extend_from_slice(&h[l]),
-                        None => v.resize(v.len() + hsize, 0.0),
-                    }
-                }
-                Tensor::from_data(TensorData::new(v, [b, hsize]), &dev)
-            })
-            .collect();
-        let (actions, state) = self.policy.skill_decoder.step(&frames, z, Some(&DecoderState { hidden }));
-        let actions = to_vec(actions)?;
-        let state: Vec<Vec<f32>> = state.hidden.into_iter().map(to_vec).collect::<Result<_>>()?;
-        for (i, &s) in slots.iter().enumerate() {
-            let x = self.slots[s].as_mut().expect("slot");
-            x.hidden = Some(state.iter().map(|h| h[i * hsize..(i + 1) * hsize].to_vec()).collect());
+        let Some(decoder) = &self.policy.skill_decoder else {
+            let z: Vec<f32> = slots.iter().flat_map(|&s| self.slots[s].as_ref().expect("slot").z.clone()).collect();
+            return Ok(actions_from(&z, slots.len()));
+        };
+        let (mut zs, mut states): (Vec<&[f32]>, Vec<&mut SkillState>) = (Vec::new(), Vec::new());
+        let mut by_slot: Vec<Option<&mut Slot>> = self.slots.iter_mut().map(Option::as_mut).collect();
+        for &s in slots {
+            let Slot { z, hidden, .. } = by_slot[s].take().expect("slot");
+            zs.push(z.as_slice());
+            states.push(hidden);
         }
-        let a = actions.len() / b;
-        Ok(actions.chunks(a).map(|c| std::array::from_fn(|k| c.get(k).copied().unwrap_or(0.0) as f64)).collect())
+        decode_step(decoder, &self.policy.nn, &frames, &zs, &mut states)
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

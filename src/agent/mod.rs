@@ -1,16 +1,24 @@
 //! Agents that act in the simulator toward a goal image: the DTAMP agent (plan milestones once,
-//! follow them with the actor and the frozen Play-LMP skill decoder; optionally re-plan) and a
-//! replay agent that re-executes a pair's recorded actions (a check of the harness).
+//! follow them with the actor and the frozen Play-LMP skill decoder; optionally re-plan; also the
+//! DTAMP−LMP and GCBC policies, whose actor outputs raw actions), the Play-LMP baseline (skills
+//! from the proposal prior) and a replay agent that re-executes a pair's recorded actions (a check
+//! of the harness, and the open-loop baseline).
 //!
 //! Agents are batched: the evaluator runs several rollouts in lockstep ("slots") and asks for one
 //! action per active slot per step, so the networks see batches instead of single frames.
 
 pub mod dtamp;
 pub mod milestones;
+pub mod play_lmp;
 pub mod replay;
 
+use crate::data::augment::normalize_chw;
 use crate::data::sampler::STATE_DIM;
-use anyhow::Result;
+use crate::nn::config::{NnConfig, ObsMode};
+use crate::nn::lmp::{DecoderState, SkillDecoder};
+use crate::nn::perception::{MinMaxNormalizer, Obs};
+use anyhow::{Result, anyhow};
+use burn::prelude::*;
 
 /// What an agent sees at one step.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,4 +69,84 @@ pub trait Agent {
 
     /// Ends rollout `slot` and returns what the agent recorded.
     fn finish(&mut self, slot: usize) -> AgentTrace;
+}
+
+/// A (B, 1, …) network input from observations: the normalised image (rgb) or the min–max
+/// scaled state (state mode).
+pub fn observation_tensor(nn: &NnConfig, norm: &MinMaxNormalizer, dev: &Device, obs: &[&Observation]) -> Obs {
+    let b = obs.len();
+    match nn.obs {
+        ObsMode::Rgb => {
+            let s = nn.image_size;
+            let n = 3 * s * s;
+            let mut v = vec![0.0; b * n];
+            for (o, out) in obs.iter().zip(v.chunks_mut(n)) {
+                normalize_chw(&o.image, s, out);
+            }
+            Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, 1, 3, s, s]), dev))
+        }
+        ObsMode::State => {
+            let mut v = vec![0.0; b * STATE_DIM];
+            for (o, out) in obs.iter().zip(v.chunks_mut(STATE_DIM)) {
+                norm.apply_into(&o.state, out);
+            }
+            Obs::State(Tensor::from_data(TensorData::new(v, [b, 1, STATE_DIM]), dev))
+        }
+    }
+}
+
+/// A network output as one flat vector.
+pub fn to_vec(t: Tensor<2>) -> Result<Vec<f32>> {
+    t.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading a network output: {e:?}"))
+}
+
+/// A flat vector as `n` equal rows.
+pub fn rows(v: &[f32], n: usize) -> Vec<Vec<f32>> {
+    let d = v.len() / n.max(1);
+    v.chunks(d.max(1)).map(|c| c.to_vec()).collect()
+}
+
+/// Flat network outputs (B × A) as 7-d actions (missing dims are 0).
+pub fn actions_from(v: &[f32], b: usize) -> Vec<[f64; 7]> {
+    let a = v.len() / b.max(1);
+    v.chunks(a.max(1)).map(|c| std::array::from_fn(|k| c.get(k).copied().unwrap_or(0.0) as f64)).collect()
+}
+
+/// The frozen skill decoder's recurrent state of one rollout: one hidden row per layer, `None`
+/// at a skill's first frame.
+pub type SkillState = Option<Vec<Vec<f32>>>;
+
+/// One step of the skill decoder for a batch of rollouts: the action for each current frame under
+/// its skill z (rows of `z`), continuing and then updating each rollout's recurrent state.
+pub fn decode_step(
+    decoder: &SkillDecoder,
+    nn: &NnConfig,
+    frames: &Obs,
+    z: &[&[f32]],
+    states: &mut [&mut SkillState],
+) -> Result<Vec<[f64; 7]>> {
+    let b = z.len();
+    let dev = frames.device();
+    let zdim = z.first().map_or(0, |r| r.len());
+    let zt = Tensor::from_data(TensorData::new(z.concat(), [b, zdim]), &dev);
+    let (layers, hsize) = (nn.lmp.decoder_layers, nn.lmp.decoder_hidden);
+    let hidden: Vec<Tensor<2>> = (0..layers)
+        .map(|l| {
+            let mut v = Vec::with_capacity(b * hsize);
+            for s in states.iter() {
+                match s.as_ref() {
+                    Some(h) => v.extend_from_slice(&h[l]),
+                    None => v.resize(v.len() + hsize, 0.0),
+                }
+            }
+            Tensor::from_data(TensorData::new(v, [b, hsize]), &dev)
+        })
+        .collect();
+    let (actions, state) = decoder.step(frames, zt, Some(&DecoderState { hidden }));
+    let actions = to_vec(actions)?;
+    let state: Vec<Vec<f32>> = state.hidden.into_iter().map(to_vec).collect::<Result<_>>()?;
+    for (i, s) in states.iter_mut().enumerate() {
+        **s = Some(state.iter().map(|h| h[i * hsize..(i + 1) * hsize].to_vec()).collect());
+    }
+    Ok(actions_from(&actions, b))
 }

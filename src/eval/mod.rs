@@ -10,8 +10,9 @@ pub mod rollout;
 use crate::agent::Agent;
 use crate::agent::dtamp::{DtampAgent, DtampPolicy, PlanMode};
 use crate::agent::milestones::TrackerParams;
+use crate::agent::play_lmp::PlayLmpAgent;
 use crate::agent::replay::ReplayAgent;
-use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, PairOrder};
+use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder};
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::{PlannerConfig, SamplerKind};
 use crate::sim::tasks::TaskSet;
@@ -37,14 +38,50 @@ pub struct EvalOpts {
     pub workers: Option<usize>,
     /// Only pairs whose targets include this task (by name).
     pub only_task: Option<String>,
+    /// Planner ablations (`--sampler`, `--ddim-steps`, `--guidance`, `--delta-target`).
+    pub planner: PlannerOverrides,
+    /// Overrides the run's `sim.random_action_prob` (the robustness experiment).
+    pub random_action_prob: Option<f64>,
     pub seed: u64,
     pub device: Device,
     pub show_progress: bool,
 }
 
-/// The run's config with the command line's overrides applied (and validated).
+/// Command-line overrides of the planner settings at evaluation.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PlannerOverrides {
+    pub sampler: Option<EvalSampler>,
+    pub ddim_steps: Option<usize>,
+    pub guidance: Option<bool>,
+    /// Sets Δ_target / Δ_max and turns the guidance on (unless `guidance` says off).
+    pub delta_target: Option<f64>,
+}
+
+/// The run's config with the command line's overrides applied (and validated). Without
+/// `--agent`, runs of a baseline method are evaluated by that baseline's agent.
 pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     let mut e = cfg.eval.clone();
+    e.agent = cfg.train.method.default_agent(e.agent);
+    let p = &o.planner;
+    if let Some(s) = p.sampler {
+        e.sampler = s;
+    }
+    if let Some(k) = p.ddim_steps {
+        if k == 0 {
+            bail!("--ddim-steps must be ≥ 1");
+        }
+        e.ddim_steps = Some(k);
+    }
+    if let Some(d) = p.delta_target {
+        if !(d.is_finite() && d > 0.0 && d <= 1.0) {
+            bail!("--delta-target {d}: Δ_target / Δ_max must be in (0, 1]");
+        }
+        e.delta_target = Some(d);
+        e.guidance = Some(true);
+    }
+    if let Some(g) = p.guidance {
+        e.guidance = Some(g);
+    }
     if let Some(n) = o.rollouts {
         e.rollouts = n;
     }
@@ -98,16 +135,43 @@ pub fn select_pairs(ds: &Dataset, e: &EvalConfig, only_task: Option<&str>) -> Re
     Ok(out)
 }
 
-/// The planner settings at evaluation: the network config's, with `eval.sampler` applied.
-pub fn planner_config(base: &PlannerConfig, s: EvalSampler) -> PlannerConfig {
+/// The planner settings at evaluation: the network config's, with the `[eval]` ablations applied.
+pub fn planner_config(base: &PlannerConfig, e: &EvalConfig) -> PlannerConfig {
     let mut p = base.clone();
-    p.sampler = match s {
+    p.sampler = match e.sampler {
         EvalSampler::Config => p.sampler,
         EvalSampler::Ddpm => SamplerKind::Ddpm,
         EvalSampler::Ddim => SamplerKind::Ddim,
         EvalSampler::PaperEq10 => SamplerKind::PaperEq10,
     };
+    if let Some(k) = e.ddim_steps {
+        p.ddim_steps = k;
+    }
+    if let Some(g) = e.guidance {
+        p.guidance = g;
+    }
+    if let Some(d) = e.delta_target {
+        p.delta_target = d;
+    }
     p
+}
+
+/// The planner variant in words, when it differs from the run's own evaluation settings
+/// (e.g. "DDPM-300", "DDIM-5", "guidance Δ_target 0.1", "no guidance"); empty otherwise.
+fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalConfig) -> Vec<String> {
+    let (p, base) = (planner_config(nn, e), planner_config(nn, run));
+    let mut v = Vec::new();
+    if p.sampler != base.sampler || (p.sampler == SamplerKind::Ddim && p.ddim_steps != base.ddim_steps) {
+        v.push(match p.sampler {
+            SamplerKind::Ddpm => format!("DDPM-{steps}"),
+            SamplerKind::Ddim => format!("DDIM-{}", p.ddim_steps),
+            SamplerKind::PaperEq10 => format!("eq. 10-{steps}"),
+        });
+    }
+    if p.guidance != base.guidance || (p.guidance && p.delta_target != base.delta_target) {
+        v.push(if p.guidance { format!("guidance Δ_target {}", p.delta_target) } else { "no guidance".into() });
+    }
+    v
 }
 
 pub fn tracker_params(e: &EvalConfig) -> TrackerParams {
@@ -119,15 +183,33 @@ pub fn tracker_params(e: &EvalConfig) -> TrackerParams {
     }
 }
 
-/// The DTAMP agent of a run.
-pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64) -> DtampAgent {
-    let planner = planner_config(&policy.nn.planner, e.sampler);
+/// The report label of an agent on a run of `method` (e.g. "DTAMP−LMP + Replanning").
+pub fn agent_label(method: Method, kind: AgentKind) -> String {
+    let base = match method {
+        Method::DtampNoLmp => "DTAMP−LMP",
+        Method::DtampNoRecon => "DTAMP−Recon",
+        Method::DtampNoGcil => "DTAMP−GCIL",
+        Method::Dtamp | Method::Gcbc | Method::PlayLmp => "DTAMP",
+    };
+    match kind {
+        AgentKind::Gcbc => "GCBC".into(),
+        AgentKind::PlayLmp => "Play-LMP".into(),
+        AgentKind::Replay => "replay (open loop)".into(),
+        AgentKind::Dtamp => base.into(),
+        AgentKind::DtampReplan => format!("{base} + Replanning"),
+        AgentKind::DtampNoPlanner => format!("{base} without planner"),
+    }
+}
+
+/// The DTAMP-network agent of a run (DTAMP, its ablations, GCBC); `label` names its reports.
+pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) -> DtampAgent {
+    let planner = planner_config(&policy.nn.planner, e);
     let mode = match e.agent {
         AgentKind::DtampReplan => PlanMode::Replan,
-        AgentKind::DtampNoPlanner => PlanMode::None,
-        AgentKind::Dtamp | AgentKind::Replay => PlanMode::Once,
+        AgentKind::DtampNoPlanner | AgentKind::Gcbc => PlanMode::None,
+        AgentKind::Dtamp | AgentKind::Replay | AgentKind::PlayLmp => PlanMode::Once,
     };
-    DtampAgent::new(policy, planner, tracker_params(e), mode, seed)
+    DtampAgent::new(policy, planner, tracker_params(e), mode, seed, label)
 }
 
 /// The replay agent for `pairs` (their recorded actions, read from the dataset).
@@ -166,12 +248,39 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     let pairs = select_pairs(&ds, &e, o.only_task.as_deref())?;
     let mut cfg = cfg;
     cfg.eval = e.clone();
+    if let Some(p) = o.random_action_prob {
+        if !(0.0..=1.0).contains(&p) {
+            bail!("--random-action-prob {p}: must be a probability in [0, 1]");
+        }
+        cfg.sim.random_action_prob = p;
+    }
     let t0 = Instant::now();
-    let (mut agent, gifs): (Box<dyn Agent>, usize) = match e.agent {
-        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0),
-        AgentKind::Dtamp | AgentKind::DtampReplan | AgentKind::DtampNoPlanner => {
-            let (_, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
-            (Box::new(dtamp_agent(policy, &e, o.seed)), e.gif_rollouts)
+    let method = cfg.train.method;
+    let (mut agent, gifs, variant): (Box<dyn Agent>, usize, Vec<String>) = match e.agent {
+        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, vec![]),
+        AgentKind::PlayLmp => {
+            let (_, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
+            (Box::new(PlayLmpAgent::new(policy, e.skill_duration, o.seed)), e.gif_rollouts, vec![])
+        }
+        AgentKind::Dtamp | AgentKind::DtampReplan | AgentKind::DtampNoPlanner | AgentKind::Gcbc => {
+            let (run_cfg, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
+            if e.agent == AgentKind::Gcbc && method != Method::Gcbc {
+                bail!(
+                    "{}: --agent gcbc needs a run trained with --method gcbc (this one: {})",
+                    o.run.display(),
+                    method.name()
+                );
+            }
+            if method == Method::Gcbc && e.agent != AgentKind::Gcbc {
+                bail!("{}: a gcbc run has no planner or skills; evaluate it with --agent gcbc", o.run.display());
+            }
+            let variant = planner_variant(&policy.nn.planner, policy.nn.diffusion.steps, &e, &run_cfg.eval);
+            let variant = if e.agent == AgentKind::Gcbc { vec![] } else { variant };
+            let mut label = agent_label(method, e.agent);
+            if !variant.is_empty() {
+                label = format!("{label} [{}]", variant.join(", "));
+            }
+            (Box::new(dtamp_agent(policy, &e, o.seed, &label)), e.gif_rollouts, variant)
         }
     };
     println!(
@@ -182,7 +291,8 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
         data_dir.display()
     );
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, gifs), agent.as_mut(), o.show_progress)?;
-    let out = o.out.clone().unwrap_or_else(|| default_out(&o.run, e.agent));
+    let p = cfg.sim.random_action_prob;
+    let out = o.out.clone().unwrap_or_else(|| default_out(&o.run, e.agent, method, &variant, p));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     for (i, r) in records.iter().filter(|r| !r.frames.is_empty()).enumerate() {
         dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, ds.meta.static_size)?;
@@ -202,11 +312,27 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     Ok(report)
 }
 
-fn default_out(run: &Path, agent: AgentKind) -> PathBuf {
-    match agent {
-        AgentKind::Dtamp => run.join("eval"),
-        a => run.join(format!("eval-{}", a.name())),
+/// `<run>/eval` for the run's own agent, else `<run>/eval-<agent>[-<variant>][-p<prob>]`.
+fn default_out(run: &Path, agent: AgentKind, method: Method, variant: &[String], p: f64) -> PathBuf {
+    let mut name = String::from("eval");
+    if agent != method.default_agent(AgentKind::Dtamp) {
+        name += &format!("-{}", agent.name());
     }
+    for v in variant {
+        let slug: String = v
+            .chars()
+            .filter_map(|c| match c {
+                'a'..='z' | 'A'..='Z' | '0'..='9' | '.' => Some(c.to_ascii_lowercase()),
+                ' ' | '-' => Some('-'),
+                _ => None,
+            })
+            .collect();
+        name += &format!("-{}", slug.replace("--", "-"));
+    }
+    if p > 0.0 {
+        name += &format!("-p{p}");
+    }
+    run.join(name)
 }
 
 fn strip_frames(mut records: Vec<RolloutRecord>) -> Vec<RolloutRecord> {
@@ -255,7 +381,7 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
     let mut e = cfg.eval.clone();
     e.tasks = vec![o.tasks];
     e.rollouts = o.pairs;
-    if matches!(e.agent, AgentKind::Replay | AgentKind::DtampNoPlanner) {
+    if !matches!(e.agent, AgentKind::Dtamp | AgentKind::DtampReplan) {
         e.agent = AgentKind::Dtamp;
     }
     cfg.eval = e.clone();
@@ -266,7 +392,8 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
     if policy.dtamp.decoder.is_none() {
         bail!("{}: a state-mode run has no image decoder to dump milestones with", o.run.display());
     }
-    let mut agent = dtamp_agent(policy, &e, o.seed);
+    let label = agent_label(cfg.train.method, e.agent);
+    let mut agent = dtamp_agent(policy, &e, o.seed, &label);
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, pairs.len()), &mut agent, o.show_progress)?;
     let out = o.out.clone().unwrap_or_else(|| o.run.join("milestones"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;

@@ -6,6 +6,9 @@
 //! Protocol (reference §5, CALVIN §6.4): reset to the goal state and render the goal image, reset
 //! to the start state and take `start_info`; after every step the rollout succeeds when every
 //! target task holds relative to the start (oracle); it ends at success or at the horizon.
+//! With `sim.random_action_prob` = p, each step executes a uniformly random action with
+//! probability p instead of the agent's (the robustness experiment; the draws depend only on the
+//! pair, so every agent meets the same perturbation schedule).
 
 use crate::agent::milestones::Switch;
 use crate::agent::{Agent, Episode, Observation};
@@ -14,6 +17,7 @@ use crate::data::resize::Resizer;
 use crate::data::sampler::STATE_DIM;
 use crate::data::store::{Dataset, Pair};
 use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
+use crate::sim::noise::RandomActions;
 use crate::sim::pool::{EnvFactory, EnvPool, JobError};
 use crate::sim::state::SimState;
 use crate::sim::tasks::{SceneInfo, TaskSet, completed_tasks_in};
@@ -119,6 +123,8 @@ struct Active {
     frames: Vec<Vec<u8>>,
     goal_image: Vec<u8>,
     error: Option<String>,
+    /// The robustness experiment's random actions (`sim.random_action_prob`).
+    noise: RandomActions,
 }
 
 struct Begun {
@@ -213,6 +219,10 @@ pub fn run_rollouts(
                         frames,
                         goal_image: b.goal.image,
                         error: None,
+                        noise: RandomActions::new(
+                            cfg.sim.random_action_prob,
+                            (spec.pair.start as u64) << 32 | spec.pair.end as u64,
+                        ),
                     },
                 ));
             }
@@ -237,7 +247,8 @@ pub fn run_rollouts(
             .map(|((_, a), act)| {
                 a.act_s += share;
                 let obs = std::mem::replace(&mut a.obs, Observation::empty());
-                (a.state.take().expect("state"), *act, Arc::clone(&a.start_info), a.target, obs)
+                let act = a.noise.apply(act);
+                (a.state.take().expect("state"), act, Arc::clone(&a.start_info), a.target, obs)
             })
             .collect();
         let stepped = pool.map(jobs, move |env, (state, action, start_info, target, mut obs)| {

@@ -205,6 +205,15 @@ pub struct DtampConfig {
     /// Updates during which the actor is trained by BC only (50 000).
     pub warmup_updates: usize,
     pub negatives: NegativeMode,
+    /// Whether the goal-conditioned imitation losses (actor, critic) and the diffusion loss train
+    /// the milestone encoders (true: the paper's DTAMP). False is the DTAMP−GCIL ablation: those
+    /// losses see detached goal codes, so the encoders learn from the reconstruction loss only.
+    #[serde(default = "yes")]
+    pub gcil: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Play-LMP skill model (reference §2.8).

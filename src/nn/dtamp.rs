@@ -162,13 +162,16 @@ impl Dtamp {
         let emb_c = self.critic.embed(&batch.obs);
         let ga = self.actor.encode(emb_a.clone());
         let gc = self.critic.encode(emb_c.clone());
+        // The goal codes the imitation and diffusion losses see (detached for DTAMP−GCIL).
+        let (goal_ga, goal_gc) =
+            if c.dtamp.gcil { (ga.clone(), gc.clone()) } else { (ga.clone().detach(), gc.clone().detach()) };
         let s_a = emb_a.narrow(1, 0, k);
         let s_c = emb_c.narrow(1, 0, k);
         let act = batch.actions.clone().narrow(1, 0, k);
-        let goal_a = ga.clone().narrow(1, 1, k);
-        let goal_c = gc.clone().narrow(1, 1, k);
+        let goal_a = goal_ga.clone().narrow(1, 1, k);
+        let goal_c = goal_gc.clone().narrow(1, 1, k);
 
-        let neg = negatives(&gc, c.dtamp.negatives, rng).narrow(1, 1, k);
+        let neg = negatives(&goal_gc, c.dtamp.negatives, rng).narrow(1, 1, k);
         let q_pos = self.critic.forward(s_c.clone(), act.clone(), goal_c.clone());
         let q_neg = self.critic.forward(s_c.clone(), act.clone(), neg);
         let critic = softplus(q_pos.neg(), 1.0).mean() + softplus(q_neg, 1.0).mean();
@@ -186,8 +189,8 @@ impl Dtamp {
             None => bc.clone(),
         };
 
+        let diffusion = self.planner.loss(Tensor::cat(vec![goal_ga, goal_gc], 2), batch.delta.clone(), rng)?;
         let g = Tensor::cat(vec![ga, gc], 2);
-        let diffusion = self.planner.loss(g.clone(), batch.delta.clone(), rng)?;
 
         let decoder = match (&self.decoder, &batch.obs) {
             (Some(dec), Obs::Rgb(obs)) => {
@@ -204,6 +207,37 @@ impl Dtamp {
             total = total + d.clone().mul_scalar(c.dtamp.decoder_coeff);
         }
         Ok(DtampLosses { total, actor, bc, q, critic, diffusion, decoder })
+    }
+}
+
+impl Dtamp {
+    /// The goal-conditioned behaviour-cloning loss (the GCBC baseline): mean (π(s_k, g^a_j) − a_k)²
+    /// over frames k = 0..H−2 of each sequence, each with a hindsight goal j drawn uniformly from
+    /// the later frames k+1..H−1 of the same sequence (so goals lie 8 to (H−1)·Δ_max steps ahead).
+    /// Only the actor side (its perception, encoder and head) is trained.
+    pub fn gcbc_loss(&self, batch: &DtampBatch, rng: &mut impl Rng) -> Result<Tensor<1>> {
+        let [b, h] = batch.obs.batch_time();
+        if h < 2 {
+            bail!("GCBC batch has {h} frames per sequence; it needs ≥ 2 (a frame and a later goal)");
+        }
+        let [_, _, a] = batch.actions.dims();
+        if a != self.cfg.actor.act_dim {
+            bail!("GCBC batch actions have {a} dims; actor.act_dim = {}", self.cfg.actor.act_dim);
+        }
+        let k = h - 1;
+        let emb = self.actor.embed(&batch.obs);
+        let ga = self.actor.encode(emb.clone());
+        let [_, _, d] = ga.dims();
+        let mut idx = Vec::with_capacity(b * k);
+        for i in 0..b {
+            for t in 0..k {
+                idx.push((i * h + rng.random_range(t + 1..h)) as i64);
+            }
+        }
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [b * k]), &ga.device());
+        let goals = ga.reshape([b * h, d]).select(0, idx).reshape([b, k, d]);
+        let pi = self.actor.forward(emb.narrow(1, 0, k), goals);
+        Ok((pi - batch.actions.clone().narrow(1, 0, k)).powi_scalar(2).mean())
     }
 }
 
@@ -254,6 +288,14 @@ impl Trainer<Dtamp> {
         let losses = self.model.losses(batch, self.updates, rng)?;
         let values = finite_values(&losses.terms())?;
         self.apply(losses.total);
+        Ok(values)
+    }
+
+    /// One GCBC update (the behaviour-cloning baseline) on `batch`.
+    pub fn step_gcbc(&mut self, batch: &DtampBatch, rng: &mut impl Rng) -> Result<LossValues> {
+        let bc = self.model.gcbc_loss(batch, rng)?;
+        let values = finite_values(&[("bc", bc.clone()), ("total", bc.clone())])?;
+        self.apply(bc);
         Ok(values)
     }
 }

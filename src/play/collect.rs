@@ -11,6 +11,7 @@ use crate::data::store::{
     EpisodeData, EpisodeEntry, Meta, StoreError, complete_episodes, read_episode, write_episode, write_meta,
 };
 use crate::sim::env::{Articulation, Images, sample_block_poses};
+use crate::sim::noise::RandomActions;
 use crate::sim::pool::{EnvFactory, EnvPool};
 use crate::sim::tasks::{SceneInfo, TASKS, completed_tasks};
 use crate::sim::{Env, Scene, SimError, SimState};
@@ -38,6 +39,8 @@ struct Recorder<'a> {
     state: Vec<f64>,
     limit: usize,
     progress: &'a Progress,
+    /// The robustness experiment's random actions (`sim.random_action_prob`).
+    noise: RandomActions,
 }
 
 impl Recorder<'_> {
@@ -70,6 +73,8 @@ impl Actuator for Recorder<'_> {
         self.state.clear();
         self.env.state().write_flat(&mut self.state);
         self.ep.sim_state.extend_from_slice(&self.state);
+        // The action really executed is recorded (with sim.random_action_prob, sometimes a random one).
+        let action = self.noise.apply(action);
         let clipped: [f64; 7] = std::array::from_fn(|k| {
             if k == 6 { if action[6] >= 0.0 { 1.0 } else { -1.0 } } else { action[k].clamp(-1.0, 1.0) }
         });
@@ -134,6 +139,7 @@ pub fn generate_episode(
         state: Vec::new(),
         limit: c.episode_frames,
         progress,
+        noise: RandomActions::new(cfg.sim.random_action_prob, seed),
     };
     let scale = (cfg.sim.max_rel_pos, cfg.sim.max_rel_orn);
     let mut stuck = 0;

@@ -2,6 +2,7 @@
 
 pub mod env;
 pub mod math;
+pub mod noise;
 pub mod pool;
 pub mod render;
 pub mod robot;

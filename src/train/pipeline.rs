@@ -1,5 +1,8 @@
 //! `calvin-train`: play data (collected if missing) → Play-LMP pretraining → skill labelling →
-//! DTAMP unified training, with checkpoints, `--resume`, metrics and loss curves.
+//! DTAMP unified training → evaluation, with checkpoints, `--resume`, metrics and loss curves.
+//! `train.method` picks the stages: DTAMP−LMP and GCBC skip Play-LMP and train on raw actions
+//! (GCBC with the behaviour-cloning loss only), Play-LMP stops after its pretraining, the
+//! −Recon / −GCIL ablations change the DTAMP objective ([`Method::networks`]).
 //!
 //! Each stage checkpoints every `train.checkpoint_every` updates (model, optimiser, step; the
 //! sampler's whole state is its batch counter = the step). The model's random draws at update k come
@@ -8,7 +11,7 @@
 
 use super::checkpoint;
 use super::metrics::{MetricsLog, plot_losses};
-use crate::config::Config;
+use crate::config::{Config, Method};
 use crate::data::augment::AugmentConfig;
 use crate::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
 use crate::data::store::{Dataset, META_FILE, read_episode};
@@ -42,8 +45,10 @@ pub struct TrainOpts {
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
     pub run_dir: PathBuf,
-    pub lmp_first_last: (f64, f64),
-    pub dtamp_first_last: (f64, f64),
+    /// First and last total loss of the Play-LMP stage (`None` when the method skips it).
+    pub lmp_first_last: Option<(f64, f64)>,
+    /// First and last total loss of the DTAMP (or GCBC) stage (`None` for Play-LMP).
+    pub dtamp_first_last: Option<(f64, f64)>,
     /// Data, LMP, labelling, DTAMP, evaluation.
     pub seconds: [f64; 5],
     pub wait_fraction: f64,
@@ -115,8 +120,9 @@ pub const STATE_NORMALIZER_FILE: &str = "state_normalizer.json";
 
 /// Runs the whole pipeline.
 pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
-    let nn = nn_config(cfg)?;
     let t = &cfg.train;
+    let method = t.method;
+    let nn = method.networks(&nn_config(cfg)?);
     let run_dir = opts.out.join(&t.run);
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let mut seconds = [0.0; 5];
@@ -164,30 +170,46 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
 
     // 2. Play-LMP pretraining.
     let t1 = Instant::now();
-    let (lmp, lmp_fl) = train_lmp(cfg, &nn, &data, &run_dir, opts, &mut metrics)?;
+    let lmp = if method.uses_lmp() { Some(train_lmp(cfg, &nn, &data, &run_dir, opts, &mut metrics)?) } else { None };
     seconds[1] = t1.elapsed().as_secs_f64();
+    let lmp_fl = lmp.as_ref().map(|(_, fl)| *fl);
 
     // 3. Skill labels (stored beside the dataset, reused when present).
     let t2 = Instant::now();
-    let skills_path = data_dir.join(format!("skills-{}.bin", t.run));
-    let skills = match load_skills(&skills_path, data.frames()) {
-        Some(s) if opts.resume => s,
-        _ => {
-            let s = label_skills(&lmp, &nn, &data, t.label_batch, opts)?;
-            save_skills(&skills_path, &s)?;
-            s
+    let source = match &lmp {
+        Some((lmp, _)) if method.trains_dtamp() => {
+            let skills_path = data_dir.join(format!("skills-{}.bin", t.run));
+            let skills = match load_skills(&skills_path, data.frames()) {
+                Some(s) if opts.resume => s,
+                _ => {
+                    let s = label_skills(lmp, &nn, &data, t.label_batch, opts)?;
+                    save_skills(&skills_path, &s)?;
+                    s
+                }
+            };
+            Some(ActionSource::Skills(Arc::new(skills)))
         }
+        Some(_) => None,
+        None => Some(ActionSource::Raw),
     };
+    drop(lmp);
     seconds[2] = t2.elapsed().as_secs_f64();
 
-    // 4. DTAMP.
+    // 4. DTAMP (or GCBC).
     let t3 = Instant::now();
-    let (dtamp, dtamp_fl, wait) = train_dtamp(cfg, &nn, &data, Arc::new(skills), &run_dir, opts, &mut metrics)?;
+    let (dtamp_fl, wait) = match source {
+        Some(source) => {
+            let (dtamp, fl, wait) = train_dtamp(cfg, &nn, &data, source, method, &run_dir, opts, &mut metrics)?;
+            // The decoder learns only when the reconstruction loss is on (not GCBC, not −Recon).
+            if method != Method::Gcbc && nn.dtamp.decoder_coeff > 0.0 {
+                reconstruction_grid(&dtamp, &nn, &data, &run_dir.join("reconstructions.png"))?;
+            }
+            (Some(fl), wait)
+        }
+        None => (None, 0.0),
+    };
     seconds[3] = t3.elapsed().as_secs_f64();
-
     plot_losses(&run_dir.join("metrics.jsonl"), &run_dir)?;
-    reconstruction_grid(&dtamp, &nn, &data, &run_dir.join("reconstructions.png"))?;
-    drop(dtamp);
 
     // 5. Evaluation of the finished run.
     let t4 = Instant::now();
@@ -201,6 +223,8 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
             agent: None,
             workers: None,
             only_task: None,
+            planner: Default::default(),
+            random_action_prob: None,
             seed: opts.seed,
             device: opts.device.clone(),
             show_progress: opts.show_progress,
@@ -224,6 +248,29 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         }))?,
     )?;
     Ok(TrainSummary { run_dir, lmp_first_last: lmp_fl, dtamp_first_last: dtamp_fl, seconds, wait_fraction: wait, eval })
+}
+
+/// `--seeds n`: the pipeline for seeds `opts.seed` … `opts.seed + n − 1`, each into
+/// `<run>-s<seed>` (one dataset for all), then one comparison of their evaluations (mean ± std
+/// over seeds) in `<out>/<run>-seeds/`. Returns the runs and the comparison folder (`None` when
+/// no run was evaluated).
+pub fn calvin_train_seeds(cfg: &Config, opts: &TrainOpts, n: usize) -> Result<(Vec<TrainSummary>, Option<PathBuf>)> {
+    let mut runs = Vec::with_capacity(n);
+    for k in 0..n as u64 {
+        let seed = opts.seed + k;
+        let mut c = cfg.clone();
+        c.train.run = format!("{}-s{seed}", cfg.train.run);
+        println!("seed {seed} ({} of {n}): run {}", k + 1, c.train.run);
+        runs.push(calvin_train(&c, &TrainOpts { seed, ..opts.clone() })?);
+    }
+    let evaluated: Vec<PathBuf> = runs.iter().filter(|r| r.eval.is_some()).map(|r| r.run_dir.clone()).collect();
+    if evaluated.is_empty() {
+        return Ok((runs, None));
+    }
+    let out = opts.out.join(format!("{}-seeds", cfg.train.run));
+    let methods = crate::eval::compare::compare(&evaluated)?;
+    crate::eval::compare::write(&methods, &out)?;
+    Ok((runs, Some(out)))
 }
 
 fn resume_point<T>(dir: &Path, resume: bool, load: impl FnOnce(&Path) -> Result<T>) -> Result<Option<(usize, T)>> {
@@ -375,11 +422,15 @@ fn load_skills(path: &Path, frames: usize) -> Option<SkillTable> {
     })
 }
 
+/// The DTAMP stage (GCBC for `Method::Gcbc`: the same networks and batches, behaviour cloning
+/// toward hindsight goals only).
+#[allow(clippy::too_many_arguments)]
 fn train_dtamp(
     cfg: &Config,
     nn: &NnConfig,
     data: &Arc<PlayData>,
-    skills: Arc<SkillTable>,
+    source: ActionSource,
+    method: Method,
     run_dir: &Path,
     opts: &TrainOpts,
     metrics: &mut MetricsLog,
@@ -400,9 +451,9 @@ fn train_dtamp(
     }
     let mut sampler = Sampler::new(Arc::clone(data), sampler_config(nn, nn.dtamp.batch_size), opts.seed ^ 0x22)?;
     sampler.counter = start as u64;
-    let source = ActionSource::Skills(skills);
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_dtamp(&source));
-    let mut log = StageLog::new("dtamp", steps, start, opts.show_progress);
+    let gcbc = method == Method::Gcbc;
+    let mut log = StageLog::new(if gcbc { "gcbc" } else { "dtamp" }, steps, start, opts.show_progress);
     let delta_max = nn.diffusion.delta_max as f32;
     for step in start..steps {
         let b = pf.next_batch();
@@ -419,7 +470,8 @@ fn train_dtamp(
         };
         let mut rng = step_rng(opts.seed, 2, step);
         crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 4, step)));
-        let v = trainer.step(&batch, &mut rng).with_context(|| format!("DTAMP stage, update {step}"))?;
+        let v = if gcbc { trainer.step_gcbc(&batch, &mut rng) } else { trainer.step(&batch, &mut rng) }
+            .with_context(|| format!("{} stage, update {step}", log.name))?;
         log.record(step, &v, &[("wait_fraction", pf.wait_fraction())], &cfg.train, metrics)?;
         if log.checkpoint_due(step, &cfg.train) {
             save_trainer(&ckpt_dir, step, &cfg.train, &trainer)?;

@@ -1,7 +1,9 @@
 //! A finished (or interrupted) training run on disk, `runs/<name>/`: its configuration copy, the
-//! latest valid LMP and DTAMP checkpoints and the state normaliser, loaded for inference.
+//! latest valid LMP and DTAMP checkpoints and the state normaliser, loaded for inference (with the
+//! changes of the run's `train.method`).
 
 use crate::agent::dtamp::DtampPolicy;
+use crate::agent::play_lmp::LmpPolicy;
 use crate::config::Config;
 use crate::nn::config::NnConfig;
 use crate::nn::dtamp::Dtamp;
@@ -30,16 +32,12 @@ pub fn latest_checkpoint(run: &Path, stage: &str) -> Result<(u64, PathBuf)> {
     })
 }
 
-/// Loads the trained DTAMP networks and the frozen skill decoder of a run (inference copies).
-pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)> {
-    let cfg = run_config(run)?;
-    // The network configuration the run was trained with (runs without a copy: `train.nn`).
+/// The networks a run trained: its network configuration (the run's `nn.toml`, or `train.nn` for
+/// runs without a copy) with its method's changes, and its state normaliser.
+pub fn run_networks(run: &Path, cfg: &Config) -> Result<(NnConfig, MinMaxNormalizer)> {
     let nn_file = run.join(NN_CONFIG_FILE);
-    let nn = if nn_file.exists() { NnConfig::load(&nn_file)? } else { nn_config(&cfg)? };
-    let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
-    let (_, dtamp_ckpt) = latest_checkpoint(run, "dtamp")?;
-    let lmp = checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?;
-    let dtamp = checkpoint::load_model(Dtamp::new(&nn, device), &dtamp_ckpt)?;
+    let base = if nn_file.exists() { NnConfig::load(&nn_file)? } else { nn_config(cfg)? };
+    let nn = cfg.train.method.networks(&base);
     let norm_file = run.join(STATE_NORMALIZER_FILE);
     let state_norm: MinMaxNormalizer = match std::fs::read_to_string(&norm_file) {
         Ok(text) => serde_json::from_str(&text).with_context(|| format!("reading {}", norm_file.display()))?,
@@ -48,6 +46,38 @@ pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)>
         }
         Err(e) => bail!("{}: {e} (state-mode runs need their normaliser)", norm_file.display()),
     };
-    let policy = DtampPolicy { dtamp, skill_decoder: lmp.decoder, state_norm, device: device.clone(), nn };
+    Ok((nn, state_norm))
+}
+
+/// Loads the trained DTAMP networks of a run and, when its method uses one, the frozen skill
+/// decoder (inference copies). A Play-LMP run has no DTAMP networks: an error says so.
+pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)> {
+    let cfg = run_config(run)?;
+    let method = cfg.train.method;
+    if !method.trains_dtamp() {
+        bail!("{}: a {} run has no DTAMP networks; evaluate it with --agent play_lmp", run.display(), method.name());
+    }
+    let (nn, state_norm) = run_networks(run, &cfg)?;
+    let (_, dtamp_ckpt) = latest_checkpoint(run, "dtamp")?;
+    let dtamp = checkpoint::load_model(Dtamp::new(&nn, device), &dtamp_ckpt)?;
+    let skill_decoder = if method.uses_lmp() {
+        let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
+        Some(checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?.decoder)
+    } else {
+        None
+    };
+    let policy = DtampPolicy { dtamp, skill_decoder, state_norm, device: device.clone(), nn };
     Ok((cfg, policy))
+}
+
+/// Loads the Play-LMP networks of a run (any method that pretrains Play-LMP).
+pub fn load_lmp(run: &Path, device: &Device) -> Result<(Config, LmpPolicy)> {
+    let cfg = run_config(run)?;
+    if !cfg.train.method.uses_lmp() {
+        bail!("{}: a {} run trains no Play-LMP model", run.display(), cfg.train.method.name());
+    }
+    let (nn, state_norm) = run_networks(run, &cfg)?;
+    let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
+    let lmp = checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?;
+    Ok((cfg, LmpPolicy { nn, lmp, state_norm, device: device.clone() }))
 }
