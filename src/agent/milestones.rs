@@ -22,13 +22,16 @@ pub enum SwitchCause {
 }
 
 /// One change of the target milestone.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Switch {
     /// Environment step (0-based) at which the change happened.
     pub step: usize,
     /// Milestones left afterwards (the goal included).
     pub remaining: usize,
     pub cause: SwitchCause,
+    /// The closest approach to the abandoned target: the smallest ‖g(s) − g_k‖² over the reach
+    /// tests made while it was the target (∞, written as null, when none was made).
+    pub closest: f32,
 }
 
 /// Parameters of the rules.
@@ -57,6 +60,8 @@ pub struct MilestoneTracker {
     /// Whether the current step refreshes the skill (set by `observe`).
     refresh: bool,
     step: usize,
+    /// The smallest ‖g(s) − target‖² tested since the target last changed.
+    closest: f32,
     pub switches: Vec<Switch>,
 }
 
@@ -70,7 +75,23 @@ impl MilestoneTracker {
     pub fn new(plan: Vec<Vec<f32>>, p: TrackerParams) -> MilestoneTracker {
         assert!(!plan.is_empty(), "a plan has at least the goal milestone");
         let n = plan.len();
-        MilestoneTracker { p, list: plan, tau: 0, n_prev: n, since_skill: 0, refresh: false, step: 0, switches: vec![] }
+        MilestoneTracker {
+            p,
+            list: plan,
+            tau: 0,
+            n_prev: n,
+            since_skill: 0,
+            refresh: false,
+            step: 0,
+            closest: f32::INFINITY,
+            switches: vec![],
+        }
+    }
+
+    /// Records a change of the target (after `list` was cut) and starts a new closest approach.
+    fn switch(&mut self, cause: SwitchCause) {
+        self.switches.push(Switch { step: self.step, remaining: self.list.len(), cause, closest: self.closest });
+        self.closest = f32::INFINITY;
     }
 
     /// The remaining milestones M (the last is g_goal).
@@ -104,17 +125,14 @@ impl MilestoneTracker {
                     return false;
                 }
                 let g = g.expect("the code rule's reach test needs g(s) at every skill refresh");
+                self.closest = self.closest.min(sq_dist(g, &self.list[0]));
                 // j* = the furthest milestone within δ, the goal excluded.
                 let last = self.list.len() - 1;
                 let reached = (0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < delta);
                 if let Some(j) = reached {
                     if j > 0 {
                         self.list.drain(..j);
-                        self.switches.push(Switch {
-                            step: self.step,
-                            remaining: self.list.len(),
-                            cause: SwitchCause::Reached,
-                        });
+                        self.switch(SwitchCause::Reached);
                     }
                     return true;
                 }
@@ -126,13 +144,14 @@ impl MilestoneTracker {
                 let mut reached = false;
                 if !first && self.list.len() > 1 {
                     let g = g.expect("the paper rule tests g(s) at every step");
-                    reached = sq_dist(g, &self.list[0]) < delta;
+                    let d = sq_dist(g, &self.list[0]);
+                    self.closest = self.closest.min(d);
+                    reached = d < delta;
                     if reached || self.tau > self.p.tau_lim {
                         self.list.remove(0);
                         self.tau = 0;
                         changed = true;
-                        let cause = if reached { SwitchCause::Reached } else { SwitchCause::Timeout };
-                        self.switches.push(Switch { step: self.step, remaining: self.list.len(), cause });
+                        self.switch(if reached { SwitchCause::Reached } else { SwitchCause::Timeout });
                     }
                 }
                 self.refresh = changed || self.since_skill >= self.p.skill_duration;
@@ -148,7 +167,7 @@ impl MilestoneTracker {
             // The reached milestone is the head: move past it onto the fresh plan.
             MilestoneRule::Code => {
                 self.list = rest;
-                self.switches.push(Switch { step: self.step, remaining: self.list.len(), cause: SwitchCause::Reached });
+                self.switch(SwitchCause::Reached);
             }
             MilestoneRule::Paper => self.list = rest,
         }
@@ -176,11 +195,7 @@ impl MilestoneTracker {
                 if self.tau > self.p.tau_lim && self.list.len() > 1 {
                     self.list.remove(0);
                     self.tau = 0;
-                    self.switches.push(Switch {
-                        step: self.step,
-                        remaining: self.list.len(),
-                        cause: SwitchCause::Timeout,
-                    });
+                    self.switch(SwitchCause::Timeout);
                 }
             }
             MilestoneRule::Paper => {
@@ -239,7 +254,8 @@ mod tests {
         // the released code.
         let r = run(&mut t, 40, &far);
         assert_eq!(&r[..3], &[0, 16, 32]);
-        assert_eq!(t.switches[0], Switch { step: 32, remaining: 3, cause: SwitchCause::Timeout });
+        // The closest approach to the dropped milestone [0, 0] was ‖(100, 0)‖² = 10⁴.
+        assert_eq!(t.switches[0], Switch { step: 32, remaining: 3, cause: SwitchCause::Timeout, closest: 1e4 });
         assert_eq!(&r[3..5], &[33, 34]);
         // The goal is never dropped.
         run(&mut t, 500, &far);
@@ -268,6 +284,7 @@ mod tests {
         assert_eq!(t.advance(), Some(vec![0.0, 0.0]), "the first step refreshes the skill");
         assert!(t.observe(Some(&[0.0, 0.1])));
         assert_eq!(t.remaining()[0], vec![1.0, 0.0]);
+        assert!((t.switches[0].closest - 0.01).abs() < 1e-6, "the reach test's distance is recorded");
         assert_eq!(t.advance(), Some(vec![1.0, 0.0]), "a new target refreshes the skill");
         // Far away: skill refreshed every 16 steps, target dropped once τ > τ_lim.
         let r = run(&mut t, 40, &[100.0, 0.0]);

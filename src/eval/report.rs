@@ -3,6 +3,7 @@
 //! Every number is computed from the per-rollout records, which `report.json` also holds.
 
 use super::rollout::RolloutRecord;
+use crate::agent::milestones::{Switch, SwitchCause};
 use crate::viz::plot::{BarGroup, Chart, save_chart};
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -60,7 +61,18 @@ pub struct TaskCountSummary {
     pub rate: Rate,
     /// Mean steps per rollout (successes end early).
     pub avg_len: f64,
+    /// Mean steps to the goal over the successful rollouts (0 without successes; paper Table 4).
+    pub avg_success_len: f64,
     pub horizon: usize,
+}
+
+/// How the agent moved between its milestones (planning agents only).
+#[derive(Debug, Clone, Serialize)]
+pub struct MilestoneSummary {
+    pub reached: usize,
+    pub timeouts: usize,
+    /// Median closest approach ‖g(s) − g_k‖² to a milestone dropped after τ_lim (compare with δ).
+    pub median_closest_timeout: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -82,6 +94,8 @@ pub struct Report {
     pub sim_ms: f64,
     /// Rollouts the simulator stopped (counted as failures).
     pub sim_errors: usize,
+    /// Milestone switches (`None` for agents without milestones).
+    pub milestones: Option<MilestoneSummary>,
     pub wall_s: f64,
     pub rollouts: Vec<RolloutRecord>,
 }
@@ -112,6 +126,7 @@ impl Report {
                     n_tasks: n,
                     rate: Rate::of(rs.iter().filter(|r| r.success).count(), rs.len()),
                     avg_len: mean(rs.iter().map(|r| r.steps as f64)),
+                    avg_success_len: mean(rs.iter().filter(|r| r.success).map(|r| r.steps as f64)),
                     horizon: rs.first().map(|r| r.horizon).unwrap_or(0),
                 }
             })
@@ -124,6 +139,20 @@ impl Report {
                 e.0 += r.completed.contains(t) as usize;
             }
         }
+        let switches: Vec<&Switch> = rollouts.iter().flat_map(|r| &r.switches).collect();
+        let milestones = (!switches.is_empty()).then(|| {
+            let mut closest: Vec<f64> = switches
+                .iter()
+                .filter(|s| s.cause == SwitchCause::Timeout && s.closest.is_finite())
+                .map(|s| s.closest as f64)
+                .collect();
+            closest.sort_by(f64::total_cmp);
+            MilestoneSummary {
+                reached: switches.iter().filter(|s| s.cause == SwitchCause::Reached).count(),
+                timeouts: switches.iter().filter(|s| s.cause == SwitchCause::Timeout).count(),
+                median_closest_timeout: closest.get(closest.len() / 2).copied(),
+            }
+        });
         let plans: usize = rollouts.iter().map(|r| r.plans).sum();
         let plan_s: f64 = rollouts.iter().map(|r| r.plan_s).sum();
         let steps: usize = rollouts.iter().map(|r| r.steps).sum::<usize>().max(1);
@@ -140,6 +169,7 @@ impl Report {
             act_ms: rollouts.iter().map(|r| r.act_ms * r.steps as f64).sum::<f64>() / steps as f64,
             sim_ms: rollouts.iter().map(|r| r.sim_ms * r.steps as f64).sum::<f64>() / steps as f64,
             sim_errors: rollouts.iter().filter(|r| r.error.is_some()).count(),
+            milestones,
             wall_s,
             rollouts,
         }
@@ -150,7 +180,8 @@ impl Report {
         let mut s = format!(
             "# Evaluation: {}\n\nRun `{}`, dataset `{}`, seed {}, milestone rule `{:?}`, sampler `{:?}`, δ = {}, \
              τ_lim = {}, skill duration {}.\n\n## Success by number of tasks\n\n\
-             | tasks | rollouts | success | 95 % CI | avg. length | horizon |\n|---|---|---|---|---|---|\n",
+             | tasks | rollouts | success | 95 % CI | avg. length | steps to goal (successes) | horizon |\n\
+             |---|---|---|---|---|---|---|\n",
             self.agent,
             self.run,
             self.dataset,
@@ -163,13 +194,14 @@ impl Report {
         );
         for t in &self.by_tasks {
             s += &format!(
-                "| {} | {} | {:.1} % | {:.1}–{:.1} % | {:.1} | {} |\n",
+                "| {} | {} | {:.1} % | {:.1}–{:.1} % | {:.1} | {:.1} | {} |\n",
                 t.n_tasks,
                 t.rate.rollouts,
                 100.0 * t.rate.rate,
                 100.0 * t.rate.ci95.0,
                 100.0 * t.rate.ci95.1,
                 t.avg_len,
+                t.avg_success_len,
                 t.horizon
             );
         }
@@ -178,6 +210,16 @@ impl Report {
              per step (worker time). Wall time {:.0} s. Simulator failures: {}.\n",
             self.plan_ms, self.plans_per_rollout, self.act_ms, self.sim_ms, self.wall_s, self.sim_errors
         );
+        if let Some(m) = &self.milestones {
+            s += &format!(
+                "\nMilestones: {} reached within δ, {} dropped after τ_lim; median closest approach to a dropped \
+                 milestone ‖g(s) − g_k‖² = {} (δ = {}).\n",
+                m.reached,
+                m.timeouts,
+                m.median_closest_timeout.map_or("–".into(), |d| format!("{d:.3}")),
+                self.eval.delta
+            );
+        }
         s += "\n## For reference: the paper's Table 3 (CALVIN, a different environment)\n\n\
               These are PyBullet CALVIN numbers from the paper (1000 rollouts × 3 seeds), not results in our \
               MuJoCo scene.\n\n| method | 1 task | 2 tasks | 3 tasks |\n|---|---|---|---|\n";
