@@ -104,12 +104,14 @@ impl MilestoneTracker {
         &self.list[0]
     }
 
-    /// Whether this step's reach test needs g(s_t).
+    /// Whether this step's reach test needs g(s_t). Never with only g_goal left: neither rule
+    /// tests the goal (so an agent without a planner encodes nothing while it acts).
     pub fn wants_encoding(&self) -> bool {
-        match self.p.rule {
-            MilestoneRule::Code => self.tau.is_multiple_of(self.p.skill_duration),
-            MilestoneRule::Paper => self.step > 0,
-        }
+        self.list.len() > 1
+            && match self.p.rule {
+                MilestoneRule::Code => self.tau.is_multiple_of(self.p.skill_duration),
+                MilestoneRule::Paper => self.step > 0,
+            }
     }
 
     /// The reach test at state s_t with g = g(s_t) (`None` when not wanted). Returns true when a
@@ -121,7 +123,7 @@ impl MilestoneTracker {
         match self.p.rule {
             MilestoneRule::Code => {
                 self.refresh = self.tau.is_multiple_of(self.p.skill_duration);
-                if !self.refresh {
+                if !self.refresh || self.list.len() == 1 {
                     return false;
                 }
                 let g = g.expect("the code rule's reach test needs g(s) at every skill refresh");
@@ -257,9 +259,11 @@ mod tests {
         // The closest approach to the dropped milestone [0, 0] was ‖(100, 0)‖² = 10⁴.
         assert_eq!(t.switches[0], Switch { step: 32, remaining: 3, cause: SwitchCause::Timeout, closest: 1e4 });
         assert_eq!(&r[3..5], &[33, 34]);
-        // The goal is never dropped.
+        // The goal is never dropped, and with only the goal left nothing needs encoding.
         run(&mut t, 500, &far);
         assert_eq!(t.remaining().len(), 1);
+        assert!(!t.wants_encoding());
+        assert!(!t.observe(None));
     }
 
     #[test]
