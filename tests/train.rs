@@ -115,6 +115,11 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let n = dtamp::nn::config::NnConfig::tiny().diffusion.steps;
     assert_eq!(r.agent, format!("DTAMP [DDPM-{n}, guidance Δ_target 0.1]"));
     assert!(run.join(format!("eval-ddpm-{n}-guidance-target-0.1/report.json")).exists());
+    // So does the robustness experiment's noise level.
+    let noisy = dtamp::eval::EvalOpts { planner: Default::default(), random_action_prob: Some(0.5), ..ablation };
+    let r = dtamp::eval::evaluate(&noisy).unwrap();
+    assert_eq!(r.agent, "DTAMP [random actions p = 0.5]");
+    assert!(run.join("eval-p0.5/report.json").exists());
 
     // An interrupted run (stopped after 10 DTAMP updates) resumed to 16 equals the uninterrupted one.
     let (mut cfg2, root2) = tiny("resume");

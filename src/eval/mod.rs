@@ -283,22 +283,24 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
             (Box::new(dtamp_agent(policy, &e, o.seed, &label)), e.gif_rollouts, variant)
         }
     };
+    // The report's label: the agent, and the robustness experiment's noise level when there is one
+    // (so that `compare` keeps runs at different p apart).
+    let p = cfg.sim.random_action_prob;
+    let label = if p > 0.0 { format!("{} [random actions p = {p}]", agent.name()) } else { agent.name().to_string() };
     println!(
-        "evaluating {} on {} pairs ({} per number of tasks at most) from {}",
-        agent.name(),
+        "evaluating {label} on {} pairs ({} per number of tasks at most) from {}",
         pairs.len(),
         e.rollouts,
         data_dir.display()
     );
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, gifs), agent.as_mut(), o.show_progress)?;
-    let p = cfg.sim.random_action_prob;
     let out = o.out.clone().unwrap_or_else(|| default_out(&o.run, e.agent, method, &variant, p));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     for (i, r) in records.iter().filter(|r| !r.frames.is_empty()).enumerate() {
         dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, ds.meta.static_size)?;
     }
     let report = Report::new(
-        agent.name(),
+        &label,
         &o.run.display().to_string(),
         &data_dir.display().to_string(),
         o.seed,
