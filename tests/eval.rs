@@ -75,19 +75,12 @@ fn bad_input_gives_clear_errors() {
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(run.join("config.toml"), cfg.to_toml()).unwrap();
     let opts = EvalOpts {
-        run: run.clone(),
-        out: None,
         dataset: Some(dataset().clone()),
         rollouts: Some(1),
         tasks: Some(vec![1]),
         agent: Some(AgentKind::Dtamp),
         workers: Some(1),
-        only_task: None,
-        planner: Default::default(),
-        random_action_prob: None,
-        seed: 0,
-        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
-        show_progress: false,
+        ..EvalOpts::new(run.clone(), 0, dtamp::nn::device::DeviceSpec::Cpu.device())
     };
     let err = format!("{:#}", dtamp::eval::evaluate(&opts).unwrap_err());
     assert!(err.contains("checkpoint") && err.contains("checkpoints"), "{err}");

@@ -93,23 +93,14 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
 
     // Planner ablations get their own label and report folder.
     let ablation = dtamp::eval::EvalOpts {
-        run: run.clone(),
-        out: None,
-        dataset: None,
         rollouts: Some(1),
-        tasks: None,
-        agent: None,
         workers: Some(1),
-        only_task: None,
         planner: dtamp::eval::PlannerOverrides {
             sampler: Some(dtamp::config::EvalSampler::Ddpm),
             delta_target: Some(0.1),
             ..Default::default()
         },
-        random_action_prob: None,
-        seed: 0,
-        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
-        show_progress: false,
+        ..dtamp::eval::EvalOpts::new(run.clone(), 0, dtamp::nn::device::DeviceSpec::Cpu.device())
     };
     let r = dtamp::eval::evaluate(&ablation).unwrap();
     let n = dtamp::nn::config::NnConfig::tiny().diffusion.steps;
@@ -285,19 +276,10 @@ fn every_method_trains_and_evaluates_end_to_end() {
     }
     // A Play-LMP run cannot be evaluated as DTAMP, and a DTAMP−LMP run has no Play-LMP model.
     let eo = |run: &Path, agent| dtamp::eval::EvalOpts {
-        run: run.to_path_buf(),
-        out: None,
-        dataset: None,
         rollouts: Some(1),
-        tasks: None,
         agent: Some(agent),
         workers: Some(1),
-        only_task: None,
-        planner: Default::default(),
-        random_action_prob: None,
-        seed: 0,
-        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
-        show_progress: false,
+        ..dtamp::eval::EvalOpts::new(run.to_path_buf(), 0, dtamp::nn::device::DeviceSpec::Cpu.device())
     };
     let err = format!("{:#}", dtamp::eval::evaluate(&eo(&reports[4], dtamp::config::AgentKind::Dtamp)).unwrap_err());
     assert!(err.contains("play_lmp") && err.contains("no DTAMP networks"), "{err}");

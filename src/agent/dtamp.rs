@@ -96,15 +96,6 @@ impl DtampAgent {
         }
     }
 
-    /// The report label of a plan mode for a skill-decoding agent.
-    pub fn default_name(mode: PlanMode) -> &'static str {
-        match mode {
-            PlanMode::Once => "DTAMP",
-            PlanMode::Replan => "DTAMP + Replanning",
-            PlanMode::None => "DTAMP without planner",
-        }
-    }
-
     pub fn policy(&self) -> &DtampPolicy {
         &self.policy
     }

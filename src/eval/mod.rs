@@ -47,6 +47,27 @@ pub struct EvalOpts {
     pub show_progress: bool,
 }
 
+impl EvalOpts {
+    /// The run's own `[eval]` settings, nothing overridden, on `device` (no progress bars).
+    pub fn new(run: PathBuf, seed: u64, device: Device) -> EvalOpts {
+        EvalOpts {
+            run,
+            out: None,
+            dataset: None,
+            rollouts: None,
+            tasks: None,
+            agent: None,
+            workers: None,
+            only_task: None,
+            planner: PlannerOverrides::default(),
+            random_action_prob: None,
+            seed,
+            device,
+            show_progress: false,
+        }
+    }
+}
+
 /// Command-line overrides of the planner settings at evaluation.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PlannerOverrides {

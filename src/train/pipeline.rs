@@ -215,19 +215,9 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let t4 = Instant::now();
     let eval = if t.evaluate {
         let eo = crate::eval::EvalOpts {
-            run: run_dir.clone(),
-            out: None,
             dataset: Some(data_dir.clone()),
-            rollouts: None,
-            tasks: None,
-            agent: None,
-            workers: None,
-            only_task: None,
-            planner: Default::default(),
-            random_action_prob: None,
-            seed: opts.seed,
-            device: opts.device.clone(),
             show_progress: opts.show_progress,
+            ..crate::eval::EvalOpts::new(run_dir.clone(), opts.seed, opts.device.clone())
         };
         match crate::eval::evaluate(&eo) {
             Ok(r) => Some(crate::eval::summary_line(&r)),
