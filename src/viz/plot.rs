@@ -4,7 +4,7 @@
 
 use anyhow::{Context as _, Result};
 use egui::epaint::{ClippedPrimitive, Color32, ImageData, Primitive, TextureId};
-use egui_plot::{Bar, BarChart, GridInput, Legend, Line, Plot, PlotPoints, uniform_grid_spacer};
+use egui_plot::{Bar, BarChart, GridInput, GridMark, Legend, Line, Plot, PlotPoints, uniform_grid_spacer};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -35,13 +35,17 @@ pub fn save_chart(path: &Path, title: &str, x_label: &str, y_label: &str, chart:
     Ok(())
 }
 
-const PALETTE: [Color32; 6] = [
+const PALETTE: [Color32; 10] = [
     Color32::from_rgb(31, 119, 180),
     Color32::from_rgb(214, 39, 40),
     Color32::from_rgb(44, 160, 44),
     Color32::from_rgb(255, 127, 14),
     Color32::from_rgb(148, 103, 189),
     Color32::from_rgb(23, 190, 207),
+    Color32::from_rgb(140, 86, 75),
+    Color32::from_rgb(227, 119, 194),
+    Color32::from_rgb(127, 127, 127),
+    Color32::from_rgb(188, 189, 34),
 ];
 
 /// Renders a chart into an RGBA image.
@@ -74,6 +78,18 @@ pub fn render_chart(title: &str, x_label: &str, y_label: &str, chart: Chart, siz
                     .allow_drag(false)
                     .allow_zoom(false)
                     .allow_scroll(false);
+                // Bar groups sit at x = 0, 1, 2, …: one tick per group, named by its label.
+                let plot = match &chart {
+                    Chart::Bars(groups) => {
+                        let labels: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
+                        let n = labels.len();
+                        plot.x_grid_spacer(move |_: GridInput| {
+                            (0..n).map(|i| GridMark { value: i as f64, step_size: 1.0 }).collect()
+                        })
+                        .x_axis_formatter(move |mark, _| group_label(&labels, mark.value))
+                    }
+                    Chart::Lines(_) => plot,
+                };
                 plot.show(ui, |p| match &chart {
                     Chart::Lines(series) => {
                         for (k, s) in series.iter().enumerate() {
@@ -135,6 +151,15 @@ pub fn render_chart(title: &str, x_label: &str, y_label: &str, chart: Chart, siz
         prims = ctx.tessellate(out.shapes, out.pixels_per_point);
     }
     rasterize(&prims, &textures, size)
+}
+
+/// The label of the bar group at x (groups sit at integer x); empty between groups.
+fn group_label(labels: &[String], x: f64) -> String {
+    let i = x.round();
+    if (x - i).abs() > 1e-6 || i < 0.0 {
+        return String::new();
+    }
+    labels.get(i as usize).cloned().unwrap_or_default()
 }
 
 /// Paints premultiplied-alpha triangle meshes (egui's output) over a white canvas.
@@ -205,6 +230,16 @@ fn rasterize(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bar_groups_are_named_at_their_positions() {
+        let labels = vec!["1 task".to_string(), "2 tasks".to_string()];
+        assert_eq!(group_label(&labels, 0.0), "1 task");
+        assert_eq!(group_label(&labels, 1.0), "2 tasks");
+        assert_eq!(group_label(&labels, 0.5), "");
+        assert_eq!(group_label(&labels, 2.0), "");
+        assert_eq!(group_label(&labels, -1.0), "");
+    }
 
     #[test]
     fn a_line_chart_has_ink_and_colour() {
