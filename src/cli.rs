@@ -32,6 +32,35 @@ pub enum Command {
     DumpMilestones(DumpArgs),
     /// One success table (Markdown + JSON + PNG) of several runs' evaluation reports.
     Compare(CompareArgs),
+    /// Measure a run's milestone planner on held-out sequences (encoders frozen), then train it further.
+    ProbePlanner(ProbeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ProbeArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Planner updates on the frozen milestone codes after the first measurement (0: measure only).
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    /// Learning rate of those updates (default: the run's dtamp.lr).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Sequences per update (default: the run's dtamp.batch_size).
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Start from a freshly initialised U-Net instead of the run's.
+    #[arg(long)]
+    pub fresh: bool,
+    /// Width (unet.dim) of a fresh U-Net; implies --fresh.
+    #[arg(long)]
+    pub unet_dim: Option<usize>,
+    /// diffusion.latent_scale of a fresh U-Net; implies --fresh.
+    #[arg(long)]
+    pub latent_scale: Option<f64>,
+    /// Held-out sequences (validation episodes) measured.
+    #[arg(long, default_value_t = 64)]
+    pub sequences: usize,
 }
 
 #[derive(Args, Debug)]
@@ -248,6 +277,25 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Collect(a) => collect(&a),
         Command::Evaluate(a) => evaluate(&a),
         Command::DumpMilestones(a) => dump_milestones(&a),
+        Command::ProbePlanner(a) => {
+            let opts = crate::train::probe::ProbeOpts {
+                run: a.run.run.clone(),
+                dataset: a.run.dataset.clone(),
+                out: a.run.out.clone(),
+                steps: a.steps,
+                lr: a.lr,
+                batch: a.batch,
+                fresh: a.fresh,
+                unet_dim: a.unet_dim,
+                latent_scale: a.latent_scale,
+                sequences: a.sequences,
+                seed: a.run.seed,
+                device: device(&a.run.device)?,
+                show_progress: true,
+            };
+            print!("{}", crate::train::probe::probe_planner(&opts)?.markdown());
+            Ok(())
+        }
         Command::Compare(a) => {
             let methods = crate::eval::compare::compare(&a.reports)?;
             crate::eval::compare::write(&methods, &a.out)?;

@@ -511,6 +511,46 @@ fn dtamp_loss_falls_in_state_mode() {
     assert_eq!(trainer.updates, 60);
 }
 
+struct Flat(Vec<f32>);
+
+impl burn::module::ModuleVisitor for Flat {
+    fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+        self.0.extend(to_vec(p.val()));
+    }
+}
+
+/// All float parameters of a module, concatenated.
+fn flat_params<M: Module>(m: &M) -> Vec<f32> {
+    let mut f = Flat(Vec::new());
+    m.visit(&mut f);
+    f.0
+}
+
+fn max_change(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn planner_lr_steps_the_unet_at_its_own_rate() {
+    let mut cfg = NnConfig::tiny();
+    cfg.obs = ObsMode::State;
+    cfg.dtamp.lr = 1e-4;
+    cfg.dtamp.planner_lr = Some(1e-2);
+    cfg.validate().unwrap();
+    let device = train_device();
+    let batch = dtamp_batch(&cfg, &device, &mut rng(30));
+    let mut trainer = dtamp_trainer(Dtamp::new(&cfg, &device));
+    let (p0, a0) = (flat_params(&trainer.model.planner), flat_params(&trainer.model.actor));
+    trainer.step(&batch, &mut rng(31)).unwrap();
+    let dp = max_change(&p0, &flat_params(&trainer.model.planner));
+    let da = max_change(&a0, &flat_params(&trainer.model.actor));
+    // Adam's first step moves every parameter that has a gradient by ≈ its learning rate.
+    assert!((5e-3..2e-2).contains(&dp), "the U-Net moved by {dp} (planner_lr 1e-2)");
+    assert!((5e-5..2e-4).contains(&da), "the actor moved by {da} (lr 1e-4)");
+    cfg.dtamp.planner_lr = Some(0.0);
+    assert!(cfg.validate().unwrap_err().to_string().contains("dtamp.planner_lr"));
+}
+
 #[test]
 fn dtamp_rgb_update_runs_and_nan_names_the_term() {
     let cfg = NnConfig::tiny();

@@ -223,6 +223,37 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
     assert!(!s.run_dir.join("reconstructions.png").exists(), "no decoder in state mode");
     assert!(s.eval.is_some(), "the state-mode agent was evaluated");
     assert!(s.run_dir.join("eval/report.json").exists());
+    // The planner probe measures the run's planner on validation sequences, then trains it further
+    // on the frozen codes: its held-out diffusion loss falls.
+    let probe = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
+        run: s.run_dir.clone(),
+        dataset: None,
+        out: None,
+        steps: 150,
+        lr: Some(1e-3),
+        batch: Some(8),
+        fresh: false,
+        unet_dim: None,
+        latent_scale: None,
+        sequences: 8,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    })
+    .unwrap();
+    let after = probe.after.clone().unwrap();
+    assert!(
+        after.diffusion_loss < probe.before.diffusion_loss,
+        "planner loss {} → {}",
+        probe.before.diffusion_loss,
+        after.diffusion_loss
+    );
+    for st in [&probe.before, &after, &probe.straight_line] {
+        assert!((0.0..=8.0).contains(&st.aligned) && st.nearest <= st.aligned + 1e-9, "{st:?}");
+    }
+    assert!(probe.spacing > 0.0 && probe.spacing <= 8.0);
+    assert_eq!(probe.losses.last().map(|l| l.0), Some(150));
+    assert!(s.run_dir.join("probe-planner/report.md").exists() && s.run_dir.join("probe-planner/loss.png").exists());
     let _ = std::fs::remove_dir_all(&root);
 }
 

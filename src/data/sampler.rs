@@ -197,6 +197,13 @@ impl Sampler {
         Ok(Sampler { data, cfg, seed, counter: 0, state_norm })
     }
 
+    /// Normalises states with `norm` instead of this data's own statistics (a validation set seen
+    /// through the training frames' normaliser).
+    pub fn with_state_normalizer(mut self, norm: MinMaxNormalizer) -> Sampler {
+        self.state_norm = norm;
+        self
+    }
+
     pub fn config(&self) -> &SamplerConfig {
         &self.cfg
     }
@@ -225,6 +232,29 @@ impl Sampler {
 
     /// The next DTAMP batch (episode uniform per sequence, as the reference's per-chunk sampling).
     pub fn next_dtamp(&mut self, actions: &ActionSource) -> DtampBatch {
+        let (frames, delta, mut rng) = self.sequences();
+        let (b, h) = (self.cfg.batch, self.cfg.horizon);
+        let (adim, acts) = match actions {
+            ActionSource::Skills(table) => (
+                table.dim,
+                frames.iter().enumerate().flat_map(|(i, &f)| table.get(f, delta[i / h]).to_vec()).collect::<Vec<f32>>(),
+            ),
+            ActionSource::Raw => (7, frames.iter().flat_map(|&f| self.data.rel_actions[f]).collect()),
+        };
+        let draws = self.draws(&mut rng, b, h);
+        let (obs, target) = self.observations(&frames, &draws, h, true);
+        DtampBatch { b, h, obs, target, actions: acts, action_dim: adim, delta, frames }
+    }
+
+    /// The frame indices (B × H) and Δ of the next batch's sequences, without observations (the
+    /// sequences `next_dtamp` would give).
+    pub fn next_sequences(&mut self) -> (Vec<usize>, Vec<usize>) {
+        let (frames, delta, _) = self.sequences();
+        (frames, delta)
+    }
+
+    /// The next batch's sequences and its generator (which then draws the augmentation).
+    fn sequences(&mut self) -> (Vec<usize>, Vec<usize>, ChaCha8Rng) {
         let mut rng = self.batch_rng();
         let (b, h) = (self.cfg.batch, self.cfg.horizon);
         let eligible: Vec<(usize, usize)> =
@@ -239,16 +269,7 @@ impl Sampler {
             delta.push(d);
             frames.extend((0..h).map(|k| start + t + k * d));
         }
-        let (adim, acts) = match actions {
-            ActionSource::Skills(table) => (
-                table.dim,
-                frames.iter().enumerate().flat_map(|(i, &f)| table.get(f, delta[i / h]).to_vec()).collect::<Vec<f32>>(),
-            ),
-            ActionSource::Raw => (7, frames.iter().flat_map(|&f| self.data.rel_actions[f]).collect()),
-        };
-        let draws = self.draws(&mut rng, b, h);
-        let (obs, target) = self.observations(&frames, &draws, h, true);
-        DtampBatch { b, h, obs, target, actions: acts, action_dim: adim, delta, frames }
+        (frames, delta, rng)
     }
 
     /// The next Play-LMP batch: windows [t, t + ℓ), goal frame t + ℓ, padded to `lmp_max_len`.

@@ -143,6 +143,14 @@ pub struct DiffusionConfig {
     pub cosine_s: f64,
     /// Δ_max: the largest interval between milestones in the data (normalises the Δ condition).
     pub delta_max: usize,
+    /// s: the planner diffuses s·g (ours; the reference: 1). Each milestone half is a unit vector,
+    /// so its entries are ≈ 1/√d; s = √d brings them to unit scale.
+    #[serde(default = "one")]
+    pub latent_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// Which reverse process the planner runs.
@@ -193,6 +201,11 @@ pub struct DtampConfig {
     /// Sequences per batch (each of H frames).
     pub batch_size: usize,
     pub lr: f64,
+    /// Learning rate of the planner's U-Net parameters when set (ours, not the reference: the code
+    /// steps every parameter at `lr`). The same Adam, two parameter groups; the encoders still learn
+    /// from the diffusion loss at `lr`. Absent = `lr`.
+    #[serde(default)]
+    pub planner_lr: Option<f64>,
     pub adam_eps: f64,
     /// Global gradient-norm clip; 0 = off (CALVIN code: off; D4RL code: 1.0).
     pub grad_clip: f64,
@@ -434,6 +447,7 @@ impl NnConfig {
             return bad("diffusion.steps", d.steps, "must be in 2..=10000");
         }
         finite_in("diffusion.cosine_s", d.cosine_s, 0.0, 1.0)?;
+        finite_in("diffusion.latent_scale", d.latent_scale, 1e-6, 1e6)?;
         positive("diffusion.delta_max", d.delta_max)
     }
 
@@ -459,6 +473,9 @@ impl NnConfig {
             return bad("dtamp.batch_size", t.batch_size, "must be ≥ 2 (negatives come from other sequences)");
         }
         finite_in("dtamp.lr", t.lr, 1e-12, 1.0)?;
+        if let Some(lr) = t.planner_lr {
+            finite_in("dtamp.planner_lr", lr, 1e-12, 1.0)?;
+        }
         finite_in("dtamp.adam_eps", t.adam_eps, 1e-20, 1.0)?;
         finite_in("dtamp.grad_clip", t.grad_clip, 0.0, 1e9)?;
         finite_in("dtamp.rl_coeff", t.rl_coeff, 0.0, 1e3)?;

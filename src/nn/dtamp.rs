@@ -287,7 +287,8 @@ impl Trainer<Dtamp> {
     pub fn step(&mut self, batch: &DtampBatch, rng: &mut impl Rng) -> Result<LossValues> {
         let losses = self.model.losses(batch, self.updates, rng)?;
         let values = finite_values(&losses.terms())?;
-        self.apply(losses.total);
+        let planner_lr = self.model.config().dtamp.planner_lr;
+        self.apply_groups(losses.total, |m| &m.planner, planner_lr);
         Ok(values)
     }
 

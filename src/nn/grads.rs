@@ -72,6 +72,26 @@ pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_
     norm
 }
 
+struct Take<'a> {
+    from: &'a mut GradientsParams,
+    into: GradientsParams,
+}
+
+impl ModuleVisitor for Take<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.from.remove::<D>(param.id) {
+            self.into.register(param.id, g);
+        }
+    }
+}
+
+/// Moves the gradients of `part`'s parameters out of `grads` (a whole model's) into their own set.
+pub fn take_grads<M: Module>(part: &M, grads: &mut GradientsParams) -> GradientsParams {
+    let mut v = Take { from: grads, into: GradientsParams::new() };
+    part.visit(&mut v);
+    v.into
+}
+
 struct Detach;
 
 impl ModuleMapper for Detach {

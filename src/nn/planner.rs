@@ -24,6 +24,8 @@ pub struct Planner {
     schedule: NoiseSchedule,
     horizon: usize,
     condition_dropout: f64,
+    /// The diffusion runs on s·g (`diffusion.latent_scale`; 1 = the reference).
+    latent_scale: f64,
 }
 
 impl Planner {
@@ -41,13 +43,22 @@ impl Planner {
             schedule: NoiseSchedule::cosine(steps, cosine_s),
             horizon,
             condition_dropout: unet.condition_dropout,
+            latent_scale: 1.0,
         }
+    }
+
+    /// Diffuses s·g instead of g (and returns samples divided by s): milestone halves are unit
+    /// vectors, ≈ 1/√d per entry, so s = √d gives entries of unit scale, the data scale the cosine
+    /// schedule was designed for.
+    pub fn with_latent_scale(mut self, s: f64) -> Planner {
+        self.latent_scale = s;
+        self
     }
 
     /// The planner over D-dimensional milestones described by `nn`.
     pub fn from_config(nn: &NnConfig, device: &Device) -> Planner {
         let d = &nn.diffusion;
-        Planner::new(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, device)
+        Planner::new(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, device).with_latent_scale(d.latent_scale)
     }
 
     pub fn schedule(&self) -> &NoiseSchedule {
@@ -66,6 +77,7 @@ impl Planner {
             bail!("diffusion loss: sequences have {h} rows but diffusion.horizon = {}", self.horizon);
         }
         let device = g.device();
+        let g = g.mul_scalar(self.latent_scale);
         let steps: Vec<usize> = (0..b).map(|_| rng.random_range(0..self.schedule.len())).collect();
         let inpaint = endpoints_of(&g);
         let free = inpaint.free_mask(h, &device);
@@ -98,8 +110,10 @@ impl Planner {
         if opts.guidance && !self.unet.is_delta_conditioned() {
             bail!("planner.guidance needs a U-Net trained with unet.delta_condition = true");
         }
-        let scheduler = scheduler_for(&self.schedule, opts.sampler, opts);
-        let inpaint = Inpaint::endpoints(g0, g_goal, self.horizon);
+        let s = self.latent_scale;
+        let scaled = PlannerConfig { clip_x0: opts.clip_x0 * s, ..opts.clone() };
+        let scheduler = scheduler_for(&self.schedule, opts.sampler, &scaled);
+        let inpaint = Inpaint::endpoints(g0.mul_scalar(s), g_goal.mul_scalar(s), self.horizon);
         let guided = opts.guidance.then(|| {
             let keep: Vec<f32> = (0..2 * b).map(|i| if i < b { 0.0 } else { 1.0 }).collect();
             DeltaCondition {
@@ -121,7 +135,7 @@ impl Planner {
                 uncond.clone() + (conditioned - uncond).mul_scalar(beta)
             }
         };
-        Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, rng))
+        Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, rng).div_scalar(s))
     }
 }
 

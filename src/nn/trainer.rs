@@ -2,7 +2,7 @@
 //! ε from the config), with optional global gradient-norm clipping and a finiteness check that
 //! names the offending loss term before any weight is touched.
 
-use crate::nn::grads::clip_global_norm;
+use crate::nn::grads::{clip_global_norm, take_grads};
 use anyhow::{Result, bail};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -28,10 +28,21 @@ impl<M: Module> Trainer<M> {
     /// Backpropagates `loss`, clips, and takes one Adam step. Returns the gradient norm when
     /// clipping is on (else 0).
     pub fn apply(&mut self, loss: Tensor<1>) -> f64 {
+        self.apply_groups(loss, |m| m, None)
+    }
+
+    /// Like [`apply`](Self::apply), with the parameters of the sub-module `part(model)` stepped at
+    /// learning rate `part_lr` when it is given (the same Adam; clipping uses the norm over all
+    /// gradients).
+    pub fn apply_groups<S: Module>(&mut self, loss: Tensor<1>, part: fn(&M) -> &S, part_lr: Option<f64>) -> f64 {
         let grads = loss.backward();
         let mut grads = GradientsParams::from_grads(grads, &self.model);
         let norm = if self.grad_clip > 0.0 { clip_global_norm(&self.model, &mut grads, self.grad_clip) } else { 0.0 };
+        let part = part_lr.map(|lr| (take_grads(part(&self.model), &mut grads), lr));
         self.model = self.optim.step(self.lr, self.model.clone(), grads);
+        if let Some((grads, lr)) = part {
+            self.model = self.optim.step(lr, self.model.clone(), grads);
+        }
         self.updates += 1;
         norm
     }

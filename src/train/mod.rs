@@ -3,4 +3,5 @@
 pub mod checkpoint;
 pub mod metrics;
 pub mod pipeline;
+pub mod probe;
 pub mod run;

@@ -84,7 +84,17 @@ fn step_rng(seed: u64, stage: u64, step: usize) -> ChaCha8Rng {
     r
 }
 
-fn obs_tensor(v: Vec<f32>, b: usize, t: usize, nn: &NnConfig, device: &Device) -> Obs {
+/// The frames of the dataset's training episodes (`validation = false`) or validation episodes.
+pub fn play_data(data_dir: &Path, ds: &Dataset, validation: bool) -> Result<PlayData> {
+    let mut eps = Vec::new();
+    for e in ds.meta.episodes.iter().filter(|e| e.validation == validation) {
+        eps.push(read_episode(data_dir, e.index)?);
+    }
+    Ok(PlayData::from_episodes(&eps))
+}
+
+/// Observation vectors of B × T frames as the networks' input tensor.
+pub fn obs_tensor(v: Vec<f32>, b: usize, t: usize, nn: &NnConfig, device: &Device) -> Obs {
     match nn.obs {
         ObsMode::Rgb => {
             let s = nn.image_size;
@@ -155,12 +165,7 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
             nn.image_size
         );
     }
-    let mut eps = Vec::new();
-    for e in ds.meta.episodes.iter().filter(|e| !e.validation) {
-        eps.push(read_episode(&data_dir, e.index)?);
-    }
-    let data = Arc::new(PlayData::from_episodes(&eps));
-    drop(eps);
+    let data = Arc::new(play_data(&data_dir, &ds, false)?);
     seconds[0] = t0.elapsed().as_secs_f64();
     std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
     std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;

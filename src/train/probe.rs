@@ -1,0 +1,369 @@
+//! `dtamp probe-planner`: how good is a trained run's milestone planner, and how much better does it
+//! get with more training? The encoders are frozen: every frame is encoded once into its milestone
+//! code g(s) = [g^a ; g^c], so the planner alone can be measured and trained quickly.
+//!
+//! On held-out sequences g_0 … g_{H−1} (the validation episodes, spacing Δ as in training) it reports
+//! the diffusion loss, the squared distance ‖ĝ_k − g_k‖² of each planned interior milestone ĝ_k to
+//! the true one (and to the nearest true milestone of its sequence), the fraction within the
+//! evaluation's threshold δ, the same distances for the renormalised straight line between g_0 and
+//! g_{H−1}, and the true spacing ‖g_{k+1} − g_k‖² (the scale δ is measured against). Then it trains a
+//! copy of the planner (or a fresh one) for `--steps` updates at `--lr` on the training episodes'
+//! codes and reports the same numbers again.
+
+use crate::agent::to_vec;
+use crate::cli::progress_bar;
+use crate::data::augment::AugmentConfig;
+use crate::data::sampler::Sampler;
+use crate::data::store::Dataset;
+use crate::eval::planner_config;
+use crate::eval::report::atomic_write;
+use crate::nn::config::{NnConfig, PlannerConfig};
+use crate::nn::dtamp::{Dtamp, normalize_halves};
+use crate::nn::planner::Planner;
+use crate::nn::trainer::Trainer;
+use crate::train::checkpoint;
+use crate::train::pipeline::{obs_tensor, play_data, sampler_config};
+use crate::train::run::{latest_checkpoint, run_config, run_networks};
+use crate::viz::plot::{Chart, Series, save_chart};
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+pub struct ProbeOpts {
+    pub run: PathBuf,
+    /// Dataset folder (default: the run's `train.dataset`).
+    pub dataset: Option<PathBuf>,
+    /// Output folder (default: RUN/probe-planner).
+    pub out: Option<PathBuf>,
+    /// Planner updates after the first measurement (0: measure only).
+    pub steps: usize,
+    /// Learning rate of those updates (default: the run's `dtamp.lr`).
+    pub lr: Option<f64>,
+    /// Sequences per update (default: the run's `dtamp.batch_size`).
+    pub batch: Option<usize>,
+    /// Start from a freshly initialised U-Net instead of the run's.
+    pub fresh: bool,
+    /// Width `unet.dim` of that fresh U-Net (default: the run's); implies `fresh`.
+    pub unet_dim: Option<usize>,
+    /// `diffusion.latent_scale` of that fresh U-Net (default: the run's); implies `fresh`.
+    pub latent_scale: Option<f64>,
+    /// Held-out sequences measured.
+    pub sequences: usize,
+    pub seed: u64,
+    pub device: Device,
+    pub show_progress: bool,
+}
+
+/// Plan quality on the held-out sequences.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanStats {
+    /// ε-prediction loss (mean over noise draws).
+    pub diffusion_loss: f64,
+    /// Mean ‖ĝ_k − g_k‖² over interior milestones k = 1 … H−2.
+    pub aligned: f64,
+    /// Mean over interior ĝ_k of min_j ‖ĝ_k − g_j‖² (j over the sequence's interior milestones).
+    pub nearest: f64,
+    /// Fraction of interior ĝ_k with ‖ĝ_k − g_k‖² < δ.
+    pub within_delta: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ProbeReport {
+    pub run: String,
+    pub sequences: usize,
+    /// δ of the run's evaluation.
+    pub delta: f64,
+    /// Mean true spacing ‖g_{k+1} − g_k‖².
+    pub spacing: f64,
+    /// The renormalised straight line between g_0 and g_{H−1} (no loss).
+    pub straight_line: PlanStats,
+    /// The run's planner.
+    pub before: PlanStats,
+    /// After `steps` more updates (absent when steps = 0).
+    pub after: Option<PlanStats>,
+    pub steps: usize,
+    pub lr: f64,
+    pub batch: usize,
+    pub fresh: bool,
+    /// `unet.dim` and `diffusion.latent_scale` of the probed U-Net.
+    pub unet_dim: usize,
+    pub latent_scale: f64,
+    /// (update, training loss) every 50 updates.
+    pub losses: Vec<(usize, f64)>,
+}
+
+/// Milestone codes of every frame of a play-data set (frames × D), encoded once.
+struct Codes {
+    g: Vec<f32>,
+    dim: usize,
+}
+
+impl Codes {
+    fn encode(model: &Dtamp, nn: &NnConfig, sampler: &Sampler, frames: usize, device: &Device) -> Result<Codes> {
+        let dim = nn.goal_dim;
+        let mut g = Vec::with_capacity(frames * dim);
+        let all: Vec<usize> = (0..frames).collect();
+        for chunk in all.chunks(256) {
+            let obs = obs_tensor(sampler.frame_observations(chunk), chunk.len(), 1, nn, device);
+            g.extend(to_vec(model.encode(&obs).squeeze_dim::<2>(1))?);
+        }
+        Ok(Codes { g, dim })
+    }
+
+    /// Codes of `frames` (B × H) as a (B, H, D) tensor.
+    fn gather(&self, frames: &[usize], h: usize, device: &Device) -> Tensor<3> {
+        let d = self.dim;
+        let v: Vec<f32> = frames.iter().flat_map(|&f| self.g[f * d..(f + 1) * d].iter().copied()).collect();
+        Tensor::from_data(TensorData::new(v, [frames.len() / h, h, d]), device)
+    }
+}
+
+/// Δ/Δ_max of each sequence, as the planner's condition.
+fn delta_tensor(delta: &[usize], delta_max: usize, device: &Device) -> Tensor<1> {
+    let v: Vec<f32> = delta.iter().map(|&d| d as f32 / delta_max as f32).collect();
+    Tensor::from_data(TensorData::new(v, [delta.len()]), device)
+}
+
+fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum()
+}
+
+/// Distances of planned interior milestones `plan` (B × (H−2) × D) to the true ones `g` (B × H × D).
+fn plan_distances(plan: &[f32], g: &[f32], b: usize, h: usize, d: usize, delta: f64) -> (f64, f64, f64) {
+    let (mut aligned, mut nearest, mut within) = (0.0, 0.0, 0usize);
+    for i in 0..b {
+        for k in 1..h - 1 {
+            let p = &plan[(i * (h - 2) + k - 1) * d..][..d];
+            let a = sq_dist(p, &g[(i * h + k) * d..][..d]);
+            aligned += a;
+            within += usize::from(a < delta);
+            nearest += (1..h - 1).map(|j| sq_dist(p, &g[(i * h + j) * d..][..d])).fold(f64::INFINITY, f64::min);
+        }
+    }
+    let n = (b * (h - 2)) as f64;
+    (aligned / n, nearest / n, within as f64 / n)
+}
+
+/// The held-out sequences: their codes (B, H, D) and Δ/Δ_max.
+struct HeldOut {
+    g: Tensor<3>,
+    host: Vec<f32>,
+    delta: Tensor<1>,
+}
+
+fn measure(
+    planner: &Planner,
+    nn: &NnConfig,
+    opts: &PlannerConfig,
+    set: &HeldOut,
+    delta: f64,
+    seed: u64,
+) -> Result<PlanStats> {
+    let [b, h, d] = set.g.dims();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let draws = 8;
+    let mut loss = 0.0;
+    for _ in 0..draws {
+        let l = planner.loss(set.g.clone(), Some(set.delta.clone()), &mut rng)?;
+        loss += l.into_scalar::<f32>() as f64 / draws as f64;
+    }
+    let g0 = set.g.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
+    let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
+    let x = planner.sample(g0, g1, opts, &mut rng)?;
+    let plan = normalize_halves(x.narrow(1, 1, h - 2), nn.half_dim());
+    let plan = to_vec(plan.reshape([b * (h - 2), d]))?;
+    let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
+    Ok(PlanStats { diffusion_loss: loss, aligned, nearest, within_delta })
+}
+
+/// The straight line from g_0 to g_{H−1}, each half renormalised.
+fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> {
+    let [b, h, d] = set.g.dims();
+    let device = set.g.device();
+    let g0 = set.g.clone().narrow(1, 0, 1);
+    let g1 = set.g.clone().narrow(1, h - 1, 1);
+    let u: Vec<f32> = (1..h - 1).map(|k| k as f32 / (h - 1) as f32).collect();
+    let u = Tensor::<3>::from_data(TensorData::new(u, [1, h - 2, 1]), &device);
+    let line = g0.clone() + (g1 - g0) * u;
+    let plan = to_vec(normalize_halves(line, nn.half_dim()).reshape([b * (h - 2), d]))?;
+    let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
+    Ok(PlanStats { diffusion_loss: f64::NAN, aligned, nearest, within_delta })
+}
+
+/// Runs the probe and writes `report.{md,json}` and `loss.png` into the output folder.
+pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
+    let cfg = run_config(&o.run)?;
+    if !cfg.train.method.trains_dtamp() {
+        bail!("{}: a {} run has no planner", o.run.display(), cfg.train.method.name());
+    }
+    if o.sequences == 0 {
+        bail!("--sequences must be ≥ 1");
+    }
+    let (nn, norm) = run_networks(&o.run, &cfg)?;
+    let lr = o.lr.unwrap_or(nn.dtamp.lr);
+    if !(lr.is_finite() && lr > 0.0) {
+        bail!("--lr {lr}: must be a positive number");
+    }
+    let batch = o.batch.unwrap_or(nn.dtamp.batch_size);
+    if batch == 0 {
+        bail!("--batch must be ≥ 1");
+    }
+    let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
+    let ds = Dataset::open(&data_dir)?;
+    let train_data = Arc::new(play_data(&data_dir, &ds, false)?);
+    let val_data = Arc::new(play_data(&data_dir, &ds, true)?);
+    let sc = |b| crate::data::sampler::SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(&nn, b) };
+    let (_, ckpt) = latest_checkpoint(&o.run, "dtamp")?;
+    let train_dev = o.device.clone().autodiff();
+    let trained = checkpoint::load_model(Dtamp::new(&nn, &train_dev), &ckpt)?;
+    let model = trained.valid();
+    let mut train_sampler = Sampler::new(Arc::clone(&train_data), sc(batch), o.seed ^ 0x50)
+        .context("training episodes")?
+        .with_state_normalizer(norm.clone());
+    let mut val_sampler = Sampler::new(Arc::clone(&val_data), sc(o.sequences), o.seed ^ 0x51)
+        .context("validation episodes")?
+        .with_state_normalizer(norm);
+    let bar = progress_bar(2, o.show_progress, "encoding frames");
+    let val_codes = Codes::encode(&model, &nn, &val_sampler, val_data.frames(), &o.device)?;
+    bar.inc(1);
+    let train_codes = Codes::encode(&model, &nn, &train_sampler, train_data.frames(), &o.device)?;
+    bar.finish_and_clear();
+
+    let h = nn.diffusion.horizon;
+    let (frames, deltas) = val_sampler.next_sequences();
+    let g = val_codes.gather(&frames, h, &o.device);
+    let host = to_vec(g.clone().reshape([o.sequences * h, nn.goal_dim]))?;
+    let set = HeldOut { g, host, delta: delta_tensor(&deltas, nn.diffusion.delta_max, &o.device) };
+    let d = nn.goal_dim;
+    let spacing = (0..o.sequences)
+        .flat_map(|i| (0..h - 1).map(move |k| (i, k)))
+        .map(|(i, k)| sq_dist(&set.host[(i * h + k) * d..][..d], &set.host[(i * h + k + 1) * d..][..d]))
+        .sum::<f64>()
+        / (o.sequences * (h - 1)) as f64;
+    let plan_opts = planner_config(&nn.planner, &cfg.eval);
+    let delta = cfg.eval.delta;
+    let straight = straight_line(&set, &nn, delta)?;
+    let fresh = o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some();
+    let mut fresh_nn = nn.clone();
+    fresh_nn.unet.dim = o.unet_dim.unwrap_or(nn.unet.dim);
+    fresh_nn.diffusion.latent_scale = o.latent_scale.unwrap_or(nn.diffusion.latent_scale);
+    fresh_nn.validate().context("--unet-dim / --latent-scale")?;
+    let start = if fresh { Planner::from_config(&fresh_nn, &train_dev) } else { trained.planner };
+    let before = measure(&start.valid(), &nn, &plan_opts, &set, delta, o.seed)?;
+
+    let mut losses = Vec::new();
+    let after = if o.steps > 0 {
+        let mut trainer = Trainer::new(start, lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
+        let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ 0x52);
+        let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
+        let mut window = 0.0;
+        for step in 0..o.steps {
+            let (frames, deltas) = train_sampler.next_sequences();
+            let g = train_codes.gather(&frames, h, &train_dev);
+            let loss =
+                trainer.model.loss(g, Some(delta_tensor(&deltas, nn.diffusion.delta_max, &train_dev)), &mut rng)?;
+            let v = loss.clone().into_scalar::<f32>() as f64;
+            if !v.is_finite() {
+                bail!("planner update {step}: the diffusion loss is {v}");
+            }
+            trainer.apply(loss);
+            window += v;
+            if (step + 1) % 50 == 0 || step + 1 == o.steps {
+                let n = (step % 50 + 1) as f64;
+                losses.push((step + 1, window / n));
+                bar.set_message(format!("loss {:.4}", window / n));
+                window = 0.0;
+            }
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        Some(measure(&trainer.model.valid(), &nn, &plan_opts, &set, delta, o.seed)?)
+    } else {
+        None
+    };
+    let report = ProbeReport {
+        run: o.run.display().to_string(),
+        sequences: o.sequences,
+        delta,
+        spacing,
+        straight_line: straight,
+        before,
+        after,
+        steps: o.steps,
+        lr,
+        batch,
+        fresh,
+        unet_dim: fresh_nn.unet.dim,
+        latent_scale: fresh_nn.diffusion.latent_scale,
+        losses,
+    };
+    let out = o.out.clone().unwrap_or_else(|| o.run.join("probe-planner"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    atomic_write(&out.join("report.md"), report.markdown().as_bytes())?;
+    atomic_write(&out.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+    if !report.losses.is_empty() {
+        let s = vec![Series {
+            name: "diffusion loss".into(),
+            points: report.losses.iter().map(|&(k, v)| [k as f64, v]).collect(),
+        }];
+        save_chart(
+            &out.join("loss.png"),
+            "Planner updates on frozen codes",
+            "update",
+            "loss",
+            Chart::Lines(&s),
+            [720, 420],
+        )?;
+    }
+    Ok(report)
+}
+
+impl ProbeReport {
+    pub fn markdown(&self) -> String {
+        let row = |name: &str, s: &PlanStats| {
+            let loss = if s.diffusion_loss.is_finite() { format!("{:.4}", s.diffusion_loss) } else { "–".into() };
+            format!("| {name} | {loss} | {:.3} | {:.3} | {:.1} % |\n", s.aligned, s.nearest, 100.0 * s.within_delta)
+        };
+        let mut m = format!(
+            "# Planner probe: {}\n\n{} held-out sequences (validation episodes); encoders frozen. True spacing \
+             ‖g_(k+1) − g_k‖² = {:.3}; δ = {}.\n\n| planner | diffusion loss | ‖ĝ_k − g_k‖² | nearest ‖ĝ_k − g_j‖² | within δ |\n|---|---|---|---|---|\n",
+            self.run, self.sequences, self.spacing, self.delta
+        );
+        m += &row("straight line g_0 → g_goal (renormalised)", &self.straight_line);
+        let name = if self.fresh {
+            format!("fresh U-Net (dim {}, latent scale {})", self.unet_dim, self.latent_scale)
+        } else {
+            "the run's planner".into()
+        };
+        m += &row(&name, &self.before);
+        if let Some(a) = &self.after {
+            m += &row(&format!("after {} updates (lr {}, batch {})", self.steps, self.lr, self.batch), a);
+        }
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_distances_of_the_true_and_of_shifted_milestones() {
+        // Two sequences of H = 4 one-dimensional codes 0, 1, 2, 3 and 10, 11, 12, 13.
+        let g: Vec<f32> = vec![0., 1., 2., 3., 10., 11., 12., 13.];
+        let exact: Vec<f32> = vec![1., 2., 11., 12.];
+        assert_eq!(plan_distances(&exact, &g, 2, 4, 1, 0.1), (0.0, 0.0, 1.0));
+        // Each planned milestone one step late: aligned distance 1 (0.25 for the shifted half),
+        // nearest 0 for the rows that land on another interior milestone.
+        let late: Vec<f32> = vec![2., 2.5, 12., 12.5];
+        let (aligned, nearest, within) = plan_distances(&late, &g, 2, 4, 1, 0.1);
+        assert!((aligned - (1.0 + 0.25 + 1.0 + 0.25) / 4.0).abs() < 1e-9);
+        assert!((nearest - (0.0 + 0.25 + 0.0 + 0.25) / 4.0).abs() < 1e-9);
+        assert_eq!(within, 0.0);
+    }
+}
