@@ -228,11 +228,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let mut val_sampler = Sampler::new(Arc::clone(&val_data), sc(o.sequences), o.seed ^ 0x51)
         .context("validation episodes")?
         .with_state_normalizer(norm);
-    let bar = progress_bar(2, o.show_progress, "encoding frames");
     let val_codes = Codes::encode(&model, &nn, &val_sampler, val_data.frames(), &o.device)?;
-    bar.inc(1);
-    let train_codes = Codes::encode(&model, &nn, &train_sampler, train_data.frames(), &o.device)?;
-    bar.finish_and_clear();
 
     let h = nn.diffusion.horizon;
     let (frames, deltas) = val_sampler.next_sequences();
@@ -258,6 +254,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
 
     let mut losses = Vec::new();
     let after = if o.steps > 0 {
+        // The training frames are encoded only when the planner is trained further.
+        let train_codes = Codes::encode(&model, &nn, &train_sampler, train_data.frames(), &o.device)?;
         let mut trainer = Trainer::new(start, lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
         let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ 0x52);
         let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
