@@ -58,9 +58,20 @@ pub struct ProbeArgs {
     /// diffusion.latent_scale of a fresh U-Net; implies --fresh.
     #[arg(long)]
     pub latent_scale: Option<f64>,
+    /// diffusion.prediction of a fresh U-Net ("epsilon" or "x0"); implies --fresh.
+    #[arg(long, value_parser = parse_prediction)]
+    pub prediction: Option<crate::nn::config::Prediction>,
     /// Held-out sequences (validation episodes) measured.
     #[arg(long, default_value_t = 64)]
     pub sequences: usize,
+}
+
+fn parse_prediction(s: &str) -> Result<crate::nn::config::Prediction, String> {
+    match s {
+        "epsilon" => Ok(crate::nn::config::Prediction::Epsilon),
+        "x0" => Ok(crate::nn::config::Prediction::X0),
+        _ => Err(format!("{s:?}: expected \"epsilon\" or \"x0\"")),
+    }
 }
 
 #[derive(Args, Debug)]
@@ -117,6 +128,12 @@ pub struct EvaluateArgs {
     /// Planner ablation: Δ_target / Δ_max of the guidance, in (0, 1] (turns the guidance on).
     #[arg(long)]
     pub delta_target: Option<f64>,
+    /// δ: squared milestone distance that counts as reached (default: eval.delta).
+    #[arg(long)]
+    pub delta: Option<f64>,
+    /// τ_lim: steps before a milestone is given up (default: eval.tau_lim).
+    #[arg(long)]
+    pub tau_lim: Option<usize>,
     /// Robustness: probability of a random action per step (default: the run's sim.random_action_prob).
     #[arg(long)]
     pub random_action_prob: Option<f64>,
@@ -288,6 +305,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 fresh: a.fresh,
                 unet_dim: a.unet_dim,
                 latent_scale: a.latent_scale,
+                prediction: a.prediction,
                 sequences: a.sequences,
                 seed: a.run.seed,
                 device: device(&a.run.device)?,
@@ -383,18 +401,21 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
 fn print_summary(s: &crate::train::pipeline::TrainSummary) {
     let fl = |x: Option<(f64, f64)>| x.map_or("skipped".to_string(), |(a, b)| format!("{a:.4} → {b:.4}"));
     println!(
-        "run {}: LMP loss {}, DTAMP loss {}; data {:.0} s, LMP {:.0} s, labels {:.0} s, DTAMP {:.0} s (data wait {:.1} %)",
+        "run {}: LMP loss {}, DTAMP loss {}, planner loss {}; data {:.0} s, LMP {:.0} s, labels {:.0} s, \
+         DTAMP {:.0} s (data wait {:.1} %), planner {:.0} s",
         s.run_dir.display(),
         fl(s.lmp_first_last),
         fl(s.dtamp_first_last),
+        fl(s.planner_first_last),
         s.seconds[0],
         s.seconds[1],
         s.seconds[2],
         s.seconds[3],
-        100.0 * s.wait_fraction
+        100.0 * s.wait_fraction,
+        s.seconds[4]
     );
     if let Some(e) = &s.eval {
-        println!("evaluation ({:.0} s): {e}; report in {}", s.seconds[4], s.run_dir.join("eval/report.md").display());
+        println!("evaluation ({:.0} s): {e}; report in {}", s.seconds[5], s.run_dir.join("eval/report.md").display());
     }
 }
 
@@ -427,6 +448,8 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
             ddim_steps: a.ddim_steps,
             guidance: a.guidance.map(|g| g == Toggle::On),
             delta_target: a.delta_target,
+            delta: a.delta,
+            tau_lim: a.tau_lim,
         },
         random_action_prob: a.random_action_prob,
         seed: a.run.seed,

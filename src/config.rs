@@ -231,6 +231,18 @@ pub struct TrainConfig {
     pub lmp_steps: usize,
     /// DTAMP unified-training updates (`--steps` overrides).
     pub dtamp_steps: usize,
+    /// Planner-only updates after the DTAMP stage (ours; 0 = the reference, which trains the
+    /// planner only jointly): the encoders are frozen, every training frame is encoded once into its
+    /// milestone code, and ε_θ alone is trained on those codes (tens of ms per update on CPU
+    /// against the joint update's 0.4 s).
+    #[serde(default)]
+    pub planner_steps: usize,
+    /// Sequences per planner-only update.
+    #[serde(default = "planner_batch")]
+    pub planner_batch: usize,
+    /// Adam learning rate of the planner-only updates.
+    #[serde(default = "planner_lr")]
+    pub planner_lr: f64,
     /// Updates between checkpoints (a crash loses at most this many).
     pub checkpoint_every: usize,
     /// Updates between log lines / metrics records.
@@ -251,6 +263,14 @@ pub struct TrainConfig {
 
 fn yes() -> bool {
     true
+}
+
+fn planner_batch() -> usize {
+    32
+}
+
+fn planner_lr() -> f64 {
+    1e-3
 }
 
 /// Play-data collection (`[collect]`).
@@ -388,6 +408,18 @@ impl Config {
             if !(16..=1024).contains(&v) {
                 return bad(key, v.to_string(), "must be in 16..=1024 pixels");
             }
+        }
+        let t = &self.train;
+        for (key, v) in [("train.checkpoint_every", t.checkpoint_every), ("train.log_every", t.log_every)] {
+            if v == 0 {
+                return bad(key, "0".into(), "must be ≥ 1");
+            }
+        }
+        if t.planner_batch == 0 {
+            return bad("train.planner_batch", "0".into(), "must be ≥ 1");
+        }
+        if !(t.planner_lr.is_finite() && t.planner_lr > 0.0 && t.planner_lr <= 1.0) {
+            return bad("train.planner_lr", t.planner_lr.to_string(), "must be in (0, 1]");
         }
         let e = &self.eval;
         if e.rollouts == 0 {

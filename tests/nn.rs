@@ -2,7 +2,7 @@
 
 use burn::module::Module;
 use burn::prelude::*;
-use dtamp::nn::config::{NnConfig, ObsMode, PlannerConfig, SamplerKind, UnetConfig};
+use dtamp::nn::config::{NnConfig, ObsMode, PlannerConfig, Prediction, SamplerKind, UnetConfig};
 use dtamp::nn::device::DeviceSpec;
 use dtamp::nn::dml::Dml;
 use dtamp::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer, negatives};
@@ -364,6 +364,17 @@ fn path_stats(x: Tensor<3>) -> (f32, f32) {
 
 #[test]
 fn planner_learns_paths_and_guidance_shortens_them() {
+    planner_learns_paths(Prediction::Epsilon);
+}
+
+/// The same with the network predicting x_0 (`diffusion.prediction = "x0"`): sampling converts its
+/// x̂_0 to ε̂, so every sampler and the guidance work unchanged.
+#[test]
+fn x0_prediction_planner_learns_paths_and_guidance_shortens_them() {
+    planner_learns_paths(Prediction::X0);
+}
+
+fn planner_learns_paths(prediction: Prediction) {
     let unet = UnetConfig {
         dim: 32,
         dim_mults: vec![1, 2],
@@ -374,7 +385,8 @@ fn planner_learns_paths_and_guidance_shortens_them() {
     };
     let device = train_device();
     let mut r = rng(7);
-    let mut trainer = Trainer::new(Planner::new(&unet, 2, H, 300, 0.008, &device), 2e-3, 1e-8, 0.0);
+    let planner = Planner::new(&unet, 2, H, 300, 0.008, &device).with_prediction(prediction);
+    let mut trainer = Trainer::new(planner, 2e-3, 1e-8, 0.0);
     for _ in 0..300 {
         let (x, d) = path_batch(64, &device, &mut r);
         let loss = trainer.model.loss(x, Some(d), &mut r).unwrap();
@@ -409,7 +421,7 @@ fn planner_learns_paths_and_guidance_shortens_them() {
         ..base.clone()
     });
     eprintln!(
-        "DDPM-300 err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
+        "{prediction:?}: DDPM-300 err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
          DDPM guided Δ=0.5: err {short_err:.3} len {short_len:.3}; DDIM guided Δ=1: len {long_len:.3}"
     );
     // Straight paths have length ≈ 2.0; the family spans ≈ 2.0 … 2.9. An untrained ε_θ gives errors ≫ 1.

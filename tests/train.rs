@@ -47,6 +47,13 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     assert!(s.lmp_first_last.unwrap().0.is_finite() && s.dtamp_first_last.unwrap().1.is_finite());
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     assert!(metrics.lines().any(|l| l.contains("\"stage\":\"dtamp\"") && l.contains("decoder")));
+    // The planner-only stage ran on the frozen codes after DTAMP and checkpointed its U-Net.
+    let (p0, p1) = s.planner_first_last.expect("train.planner_steps > 0 in the tiny config");
+    assert!(p0.is_finite() && p1.is_finite());
+    let planner_steps = cfg.train.planner_steps;
+    assert!(run.join(format!("checkpoints/planner/step_{planner_steps:08}/model.bpk")).exists());
+    assert!(metrics.lines().any(|l| l.contains("\"stage\":\"planner\"")));
+    assert!(std::fs::read_to_string(run.join("timing.json")).unwrap().contains("planner_s"));
 
     // The pipeline ended with the evaluation; the report's numbers match its per-rollout records.
     assert!(s.eval.is_some(), "the evaluation ran");
@@ -111,6 +118,15 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let r = dtamp::eval::evaluate(&noisy).unwrap();
     assert_eq!(r.agent, "DTAMP [random actions p = 0.5]");
     assert!(run.join("eval-p0.5/report.json").exists());
+    // And so do the milestone-following thresholds δ and τ_lim.
+    let thresholds = dtamp::eval::EvalOpts {
+        planner: dtamp::eval::PlannerOverrides { delta: Some(0.5), tau_lim: Some(8), ..Default::default() },
+        random_action_prob: None,
+        ..noisy
+    };
+    let r = dtamp::eval::evaluate(&thresholds).unwrap();
+    assert_eq!(r.agent, "DTAMP [δ 0.5, τ_lim 8]");
+    assert!(run.join("eval-d-0.5-tlim-8/report.json").exists());
 
     // An interrupted run (stopped after 10 DTAMP updates) resumed to 16 equals the uninterrupted one.
     let (mut cfg2, root2) = tiny("resume");
@@ -148,6 +164,18 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     };
     let (la, lb) = (tail(&run.join("metrics.jsonl")), tail(&s2.run_dir.join("metrics.jsonl")));
     assert_eq!(la.split("\"wait").next(), lb.split("\"wait").next());
+    // The planner stage of the interrupted run (on the step-10 encoders) was discarded and re-run on
+    // the resumed encoders: its losses equal the uninterrupted run's.
+    let planner_tail = |p: &Path| {
+        let step = format!("\"step\":{planner_steps}");
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .rfind(|l| l.contains(&step) && l.contains("planner"))
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(planner_tail(&run.join("metrics.jsonl")), planner_tail(&s2.run_dir.join("metrics.jsonl")));
     let _ = std::fs::remove_dir_all(&root);
     let _ = std::fs::remove_dir_all(&root2);
 }
@@ -235,6 +263,7 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
         fresh: false,
         unet_dim: None,
         latent_scale: None,
+        prediction: None,
         sequences: 8,
         seed: 0,
         device: dtamp::nn::device::DeviceSpec::Cpu.device(),

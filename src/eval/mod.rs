@@ -76,6 +76,10 @@ pub struct PlannerOverrides {
     pub guidance: Option<bool>,
     /// Sets Δ_target / Δ_max and turns the guidance on (unless `guidance` says off).
     pub delta_target: Option<f64>,
+    /// δ: the squared distance at which a milestone counts as reached (`eval.delta`).
+    pub delta: Option<f64>,
+    /// τ_lim: steps before a milestone is given up (`eval.tau_lim`).
+    pub tau_lim: Option<usize>,
 }
 
 /// The run's config with the command line's overrides applied (and validated). Without
@@ -102,6 +106,18 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     }
     if let Some(g) = p.guidance {
         e.guidance = Some(g);
+    }
+    if let Some(d) = p.delta {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--delta {d}: δ must be a positive number");
+        }
+        e.delta = d;
+    }
+    if let Some(t) = p.tau_lim {
+        if t == 0 {
+            bail!("--tau-lim must be ≥ 1");
+        }
+        e.tau_lim = t;
     }
     if let Some(n) = o.rollouts {
         e.rollouts = n;
@@ -191,6 +207,12 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
     }
     if p.guidance != base.guidance || (p.guidance && p.delta_target != base.delta_target) {
         v.push(if p.guidance { format!("guidance Δ_target {}", p.delta_target) } else { "no guidance".into() });
+    }
+    if e.delta != run.delta {
+        v.push(format!("δ {}", e.delta));
+    }
+    if e.tau_lim != run.tau_lim {
+        v.push(format!("τ_lim {}", e.tau_lim));
     }
     v
 }
@@ -346,6 +368,8 @@ fn default_out(run: &Path, agent: AgentKind, method: Method, variant: &[String],
             .chars()
             .filter_map(|c| match c {
                 'a'..='z' | 'A'..='Z' | '0'..='9' | '.' => Some(c.to_ascii_lowercase()),
+                'δ' => Some('d'),
+                'τ' => Some('t'),
                 ' ' | '-' => Some('-'),
                 _ => None,
             })

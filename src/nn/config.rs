@@ -147,6 +147,32 @@ pub struct DiffusionConfig {
     /// so its entries are ≈ 1/√d; s = √d brings them to unit scale.
     #[serde(default = "one")]
     pub latent_scale: f64,
+    /// What ε_θ's network outputs: "epsilon" (the reference, `predict_epsilon=True`) or "x0" (the
+    /// clean sequence, Diffuser's `predict_epsilon=False`; ours for DTAMP). The loss is the squared
+    /// error of that output; sampling converts an x̂_0 output to ε̂, so every sampler works with both.
+    #[serde(default)]
+    pub prediction: Prediction,
+}
+
+/// The network's target in the diffusion loss (`diffusion.prediction`).
+#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Prediction {
+    /// ε (the reference).
+    #[default]
+    Epsilon,
+    /// x_0 = the clean milestone sequence.
+    X0,
+}
+
+impl Prediction {
+    /// The config spelling ("epsilon", "x0").
+    pub fn name(self) -> &'static str {
+        match self {
+            Prediction::Epsilon => "epsilon",
+            Prediction::X0 => "x0",
+        }
+    }
 }
 
 fn one() -> f64 {

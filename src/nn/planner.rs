@@ -8,8 +8,12 @@
 //! - Sampling: a [`Scheduler`](crate::nn::diffusion::Scheduler) from the config (DDPM, DDIM-k or
 //!   the paper's eq. 10), with optional minimum-temporal-distance guidance (paper eq. 13):
 //!   ε̂ = ε_θ(x, ∅, n) + β [ε_θ(x, Δ_target, n) − ε_θ(x, ∅, n)], both passes in one batch.
+//! - `diffusion.prediction = "x0"` (Diffuser's `predict_epsilon=False`; ours for DTAMP): the
+//!   network outputs x̂_0 and the loss is mean (x̂_0 − g)² over the free rows (same denominator);
+//!   sampling converts x̂_0 to ε̂ = (x_n − √ᾱ_n x̂_0) / √(1 − ᾱ_n) before the scheduler and the
+//!   guidance, which are linear in ε̂ and so unchanged.
 
-use crate::nn::config::{NnConfig, PlannerConfig, UnetConfig};
+use crate::nn::config::{NnConfig, PlannerConfig, Prediction, UnetConfig};
 use crate::nn::diffusion::{Inpaint, NoiseSchedule, sample, scheduler_for};
 use crate::nn::rng::{bernoulli_column, gaussian_like};
 use crate::nn::unet::{DeltaCondition, TemporalUnet};
@@ -26,6 +30,9 @@ pub struct Planner {
     condition_dropout: f64,
     /// The diffusion runs on s·g (`diffusion.latent_scale`; 1 = the reference).
     latent_scale: f64,
+    /// The network's output: ε̂ (the reference) or x̂_0 (`diffusion.prediction`).
+    #[module(skip)]
+    prediction: Prediction,
 }
 
 impl Planner {
@@ -44,6 +51,7 @@ impl Planner {
             horizon,
             condition_dropout: unet.condition_dropout,
             latent_scale: 1.0,
+            prediction: Prediction::Epsilon,
         }
     }
 
@@ -55,10 +63,18 @@ impl Planner {
         self
     }
 
+    /// Trains and samples with the network predicting `p` (ε by default).
+    pub fn with_prediction(mut self, p: Prediction) -> Planner {
+        self.prediction = p;
+        self
+    }
+
     /// The planner over D-dimensional milestones described by `nn`.
     pub fn from_config(nn: &NnConfig, device: &Device) -> Planner {
         let d = &nn.diffusion;
-        Planner::new(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, device).with_latent_scale(d.latent_scale)
+        Planner::new(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, device)
+            .with_latent_scale(d.latent_scale)
+            .with_prediction(d.prediction)
     }
 
     pub fn schedule(&self) -> &NoiseSchedule {
@@ -69,8 +85,9 @@ impl Planner {
         self.horizon
     }
 
-    /// ε-prediction loss on clean sequences g (B, H, C) with endpoints inpainted. `delta` (B) is
-    /// Δ/Δ_max of each sequence; required iff the U-Net is Δ-conditioned.
+    /// Diffusion loss on clean sequences g (B, H, C) with endpoints inpainted: mean squared error
+    /// of ε̂ against ε (or of x̂_0 against g with `Prediction::X0`) over the free rows. `delta` (B)
+    /// is Δ/Δ_max of each sequence; required iff the U-Net is Δ-conditioned.
     pub fn loss(&self, g: Tensor<3>, delta: Option<Tensor<1>>, rng: &mut impl Rng) -> Result<Tensor<1>> {
         let [b, h, c] = g.dims();
         if h != self.horizon {
@@ -82,7 +99,7 @@ impl Planner {
         let inpaint = endpoints_of(&g);
         let free = inpaint.free_mask(h, &device);
         let eps = gaussian_like([b, h, c], &device, rng) * free.clone();
-        let x = inpaint.apply(self.schedule.q_sample(g, eps.clone(), &steps));
+        let x = inpaint.apply(self.schedule.q_sample(g.clone(), eps.clone(), &steps));
         let cond = match (self.unet.is_delta_conditioned(), delta) {
             (true, Some(value)) => Some(DeltaCondition {
                 value: value.unsqueeze_dim(1),
@@ -92,8 +109,12 @@ impl Planner {
             (false, _) => None,
         };
         let n = Tensor::<1>::from_data(TensorData::new(steps.iter().map(|&k| k as f32).collect(), [b]), &device);
-        let eps_hat = self.unet.forward(x, n, cond.as_ref()) * free;
-        Ok((eps_hat - eps).powi_scalar(2).mean())
+        let out = self.unet.forward(x, n, cond.as_ref()) * free.clone();
+        let target = match self.prediction {
+            Prediction::Epsilon => eps,
+            Prediction::X0 => g * free,
+        };
+        Ok((out - target).powi_scalar(2).mean())
     }
 
     /// Samples (B, H, C) sequences with rows 0 and H−1 fixed to g_0 and g_goal (B, C).
@@ -122,7 +143,7 @@ impl Planner {
             }
         });
         let beta = opts.guidance_beta;
-        let eps_fn = |x: Tensor<3>, n: usize| match &guided {
+        let net = |x: Tensor<3>, n: usize| match &guided {
             None => self.unet.forward(x, Tensor::full([b], n as f32, &device), None),
             Some(cond) => {
                 let both = self.unet.forward(
@@ -133,6 +154,14 @@ impl Planner {
                 let uncond = both.clone().narrow(0, 0, b);
                 let conditioned = both.narrow(0, b, b);
                 uncond.clone() + (conditioned - uncond).mul_scalar(beta)
+            }
+        };
+        // An x̂_0 output becomes ε̂ = (x_n − √ᾱ_n x̂_0) / √(1 − ᾱ_n), which the schedulers consume.
+        let eps_fn = |x: Tensor<3>, n: usize| match self.prediction {
+            Prediction::Epsilon => net(x, n),
+            Prediction::X0 => {
+                let ab = self.schedule.alphas_cumprod[n];
+                (x.clone() - net(x, n).mul_scalar(ab.sqrt())).mul_scalar(1.0 / (1.0 - ab).sqrt())
             }
         };
         Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, rng).div_scalar(s))

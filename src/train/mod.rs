@@ -1,6 +1,7 @@
 //! Training: stages, checkpoints, metrics.
 
 pub mod checkpoint;
+pub mod codes;
 pub mod metrics;
 pub mod pipeline;
 pub mod probe;

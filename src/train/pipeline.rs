@@ -19,6 +19,10 @@ use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
+use crate::nn::planner::Planner;
+use crate::nn::trainer::{LossValues, Trainer};
+use crate::train::codes::{Codes, planner_update};
+use crate::train::run::PLANNER_STAGE;
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::prelude::*;
@@ -49,8 +53,10 @@ pub struct TrainSummary {
     pub lmp_first_last: Option<(f64, f64)>,
     /// First and last total loss of the DTAMP (or GCBC) stage (`None` for Play-LMP).
     pub dtamp_first_last: Option<(f64, f64)>,
-    /// Data, LMP, labelling, DTAMP, evaluation.
-    pub seconds: [f64; 5],
+    /// First and last diffusion loss of the planner-only stage (`None` when it did not run).
+    pub planner_first_last: Option<(f64, f64)>,
+    /// Data, LMP, labelling, DTAMP, planner-only, evaluation.
+    pub seconds: [f64; 6],
     pub wait_fraction: f64,
     /// The evaluation's one-line summary, when it ran.
     pub eval: Option<String>,
@@ -135,7 +141,7 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let nn = method.networks(&nn_config(cfg)?);
     let run_dir = opts.out.join(&t.run);
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let mut seconds = [0.0; 5];
+    let mut seconds = [0.0; 6];
 
     // 1. Data.
     let t0 = Instant::now();
@@ -200,23 +206,31 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     drop(lmp);
     seconds[2] = t2.elapsed().as_secs_f64();
 
-    // 4. DTAMP (or GCBC).
+    // 4. DTAMP (or GCBC), then 5. the planner alone on the frozen encoders' codes.
     let t3 = Instant::now();
-    let (dtamp_fl, wait) = match source {
+    let (dtamp_fl, wait, dtamp) = match source {
         Some(source) => {
             let (dtamp, fl, wait) = train_dtamp(cfg, &nn, &data, source, method, &run_dir, opts, &mut metrics)?;
             // The decoder learns only when the reconstruction loss is on (not GCBC, not −Recon).
             if method != Method::Gcbc && nn.dtamp.decoder_coeff > 0.0 {
                 reconstruction_grid(&dtamp, &nn, &data, &run_dir.join("reconstructions.png"))?;
             }
-            (Some(fl), wait)
+            (Some(fl), wait, Some(dtamp))
         }
-        None => (None, 0.0),
+        None => (None, 0.0, None),
     };
     seconds[3] = t3.elapsed().as_secs_f64();
+    let t_planner = Instant::now();
+    let planner_fl = match dtamp {
+        Some(dtamp) if method != Method::Gcbc && t.planner_steps > 0 => {
+            Some(train_planner(cfg, &nn, &data, dtamp, &run_dir, opts, &mut metrics)?)
+        }
+        _ => None,
+    };
+    seconds[4] = t_planner.elapsed().as_secs_f64();
     plot_losses(&run_dir.join("metrics.jsonl"), &run_dir)?;
 
-    // 5. Evaluation of the finished run.
+    // 6. Evaluation of the finished run.
     let t4 = Instant::now();
     let eval = if t.evaluate {
         let eo = crate::eval::EvalOpts {
@@ -234,15 +248,23 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     } else {
         None
     };
-    seconds[4] = t4.elapsed().as_secs_f64();
+    seconds[5] = t4.elapsed().as_secs_f64();
     std::fs::write(
         run_dir.join("timing.json"),
         serde_json::to_string_pretty(&serde_json::json!({
             "data_s": seconds[0], "lmp_s": seconds[1], "label_s": seconds[2], "dtamp_s": seconds[3],
-            "eval_s": seconds[4], "dtamp_wait_fraction": wait,
+            "planner_s": seconds[4], "eval_s": seconds[5], "dtamp_wait_fraction": wait,
         }))?,
     )?;
-    Ok(TrainSummary { run_dir, lmp_first_last: lmp_fl, dtamp_first_last: dtamp_fl, seconds, wait_fraction: wait, eval })
+    Ok(TrainSummary {
+        run_dir,
+        lmp_first_last: lmp_fl,
+        dtamp_first_last: dtamp_fl,
+        planner_first_last: planner_fl,
+        seconds,
+        wait_fraction: wait,
+        eval,
+    })
 }
 
 /// `--seeds n`: the pipeline for seeds `opts.seed` … `opts.seed + n − 1`, each into
@@ -444,6 +466,13 @@ fn train_dtamp(
         trainer = tr;
         trainer.updates = step;
     }
+    if start < steps {
+        // A planner-only stage trained before these updates belongs to other encoders.
+        let stale = run_dir.join("checkpoints").join(PLANNER_STAGE);
+        if stale.exists() {
+            std::fs::remove_dir_all(&stale).with_context(|| format!("removing {}", stale.display()))?;
+        }
+    }
     let mut sampler = Sampler::new(Arc::clone(data), sampler_config(nn, nn.dtamp.batch_size), opts.seed ^ 0x22)?;
     sampler.counter = start as u64;
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_dtamp(&source));
@@ -475,6 +504,52 @@ fn train_dtamp(
     let (first, last) = log.finish();
     let wait = pf.wait_fraction();
     Ok((trainer.model, (first, last), wait))
+}
+
+/// The planner-only stage (`train.planner_steps`, ours): the DTAMP encoders frozen, every training
+/// frame encoded once, then ε_θ alone trained on sequences of those codes (the DTAMP stage's
+/// sequence sampler, batch `train.planner_batch`, Adam at `train.planner_lr`). Checkpoints go to
+/// `checkpoints/planner/` (the U-Net and its optimiser); the agent loads that planner over the
+/// DTAMP checkpoint's.
+fn train_planner(
+    cfg: &Config,
+    nn: &NnConfig,
+    data: &Arc<PlayData>,
+    dtamp: Dtamp,
+    run_dir: &Path,
+    opts: &TrainOpts,
+    metrics: &mut MetricsLog,
+) -> Result<(f64, f64)> {
+    let t = &cfg.train;
+    let dev = opts.device.clone().autodiff();
+    let ckpt_dir = run_dir.join("checkpoints").join(PLANNER_STAGE);
+    let sc = SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(nn, t.planner_batch) };
+    let mut sampler = Sampler::new(Arc::clone(data), sc, opts.seed ^ 0x23)?;
+    println!("planner: encoding {} training frames with the frozen encoders", data.frames());
+    let codes = Codes::encode(&dtamp.valid(), nn, &sampler, data.frames(), &opts.device)?;
+    let new_trainer = |p: Planner| Trainer::new(p, t.planner_lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
+    let mut trainer = new_trainer(dtamp.planner);
+    let mut start = 0;
+    if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
+        let model = checkpoint::load_model(Planner::from_config(nn, &dev), p)?;
+        new_trainer(model).load_optimizer(&p.join("optim.bpk"))
+    })? {
+        start = step;
+        trainer = tr;
+        trainer.updates = step;
+    }
+    sampler.counter = start as u64;
+    let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress);
+    for step in start..t.planner_steps {
+        let mut rng = step_rng(opts.seed, 5, step);
+        let v = planner_update(&mut trainer, &codes, &mut sampler, nn.diffusion.delta_max, &mut rng, &dev)
+            .context("planner stage")?;
+        log.record(step, &LossValues(vec![("total", v)]), &[], t, metrics)?;
+        if log.checkpoint_due(step, t) {
+            save_trainer(&ckpt_dir, step, t, &trainer)?;
+        }
+    }
+    Ok(log.finish())
 }
 
 /// Bookkeeping shared by the training stages: progress bar, first/last total loss, log lines and

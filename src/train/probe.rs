@@ -17,13 +17,13 @@ use crate::data::sampler::Sampler;
 use crate::data::store::Dataset;
 use crate::eval::planner_config;
 use crate::eval::report::atomic_write;
-use crate::nn::config::{NnConfig, PlannerConfig};
-use crate::nn::dtamp::{Dtamp, normalize_halves};
+use crate::nn::config::{NnConfig, PlannerConfig, Prediction};
+use crate::nn::dtamp::normalize_halves;
 use crate::nn::planner::Planner;
 use crate::nn::trainer::Trainer;
-use crate::train::checkpoint;
-use crate::train::pipeline::{obs_tensor, play_data, sampler_config};
-use crate::train::run::{latest_checkpoint, run_config, run_networks};
+use crate::train::codes::{Codes, delta_tensor, planner_update};
+use crate::train::pipeline::{play_data, sampler_config};
+use crate::train::run::{load_dtamp, run_config, run_networks};
 use crate::viz::plot::{Chart, Series, save_chart};
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
@@ -52,6 +52,8 @@ pub struct ProbeOpts {
     pub unet_dim: Option<usize>,
     /// `diffusion.latent_scale` of that fresh U-Net (default: the run's); implies `fresh`.
     pub latent_scale: Option<f64>,
+    /// `diffusion.prediction` of that fresh U-Net (default: the run's); implies `fresh`.
+    pub prediction: Option<Prediction>,
     /// Held-out sequences measured.
     pub sequences: usize,
     pub seed: u64,
@@ -93,40 +95,10 @@ pub struct ProbeReport {
     /// `unet.dim` and `diffusion.latent_scale` of the probed U-Net.
     pub unet_dim: usize,
     pub latent_scale: f64,
+    /// `diffusion.prediction` of the probed U-Net (its diffusion loss is the error of that output).
+    pub prediction: Prediction,
     /// (update, training loss) every 50 updates.
     pub losses: Vec<(usize, f64)>,
-}
-
-/// Milestone codes of every frame of a play-data set (frames × D), encoded once.
-struct Codes {
-    g: Vec<f32>,
-    dim: usize,
-}
-
-impl Codes {
-    fn encode(model: &Dtamp, nn: &NnConfig, sampler: &Sampler, frames: usize, device: &Device) -> Result<Codes> {
-        let dim = nn.goal_dim;
-        let mut g = Vec::with_capacity(frames * dim);
-        let all: Vec<usize> = (0..frames).collect();
-        for chunk in all.chunks(256) {
-            let obs = obs_tensor(sampler.frame_observations(chunk), chunk.len(), 1, nn, device);
-            g.extend(to_vec(model.encode(&obs).squeeze_dim::<2>(1))?);
-        }
-        Ok(Codes { g, dim })
-    }
-
-    /// Codes of `frames` (B × H) as a (B, H, D) tensor.
-    fn gather(&self, frames: &[usize], h: usize, device: &Device) -> Tensor<3> {
-        let d = self.dim;
-        let v: Vec<f32> = frames.iter().flat_map(|&f| self.g[f * d..(f + 1) * d].iter().copied()).collect();
-        Tensor::from_data(TensorData::new(v, [frames.len() / h, h, d]), device)
-    }
-}
-
-/// Δ/Δ_max of each sequence, as the planner's condition.
-fn delta_tensor(delta: &[usize], delta_max: usize, device: &Device) -> Tensor<1> {
-    let v: Vec<f32> = delta.iter().map(|&d| d as f32 / delta_max as f32).collect();
-    Tensor::from_data(TensorData::new(v, [delta.len()]), device)
 }
 
 fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
@@ -218,9 +190,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let train_data = Arc::new(play_data(&data_dir, &ds, false)?);
     let val_data = Arc::new(play_data(&data_dir, &ds, true)?);
     let sc = |b| crate::data::sampler::SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(&nn, b) };
-    let (_, ckpt) = latest_checkpoint(&o.run, "dtamp")?;
     let train_dev = o.device.clone().autodiff();
-    let trained = checkpoint::load_model(Dtamp::new(&nn, &train_dev), &ckpt)?;
+    let trained = load_dtamp(&o.run, &nn, &train_dev)?;
     let model = trained.valid();
     let mut train_sampler = Sampler::new(Arc::clone(&train_data), sc(batch), o.seed ^ 0x50)
         .context("training episodes")?
@@ -244,10 +215,11 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let plan_opts = planner_config(&nn.planner, &cfg.eval);
     let delta = cfg.eval.delta;
     let straight = straight_line(&set, &nn, delta)?;
-    let fresh = o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some();
+    let fresh = o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some() || o.prediction.is_some();
     let mut fresh_nn = nn.clone();
     fresh_nn.unet.dim = o.unet_dim.unwrap_or(nn.unet.dim);
     fresh_nn.diffusion.latent_scale = o.latent_scale.unwrap_or(nn.diffusion.latent_scale);
+    fresh_nn.diffusion.prediction = o.prediction.unwrap_or(nn.diffusion.prediction);
     fresh_nn.validate().context("--unet-dim / --latent-scale")?;
     let start = if fresh { Planner::from_config(&fresh_nn, &train_dev) } else { trained.planner };
     let before = measure(&start.valid(), &nn, &plan_opts, &set, delta, o.seed)?;
@@ -261,15 +233,14 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
         let mut window = 0.0;
         for step in 0..o.steps {
-            let (frames, deltas) = train_sampler.next_sequences();
-            let g = train_codes.gather(&frames, h, &train_dev);
-            let loss =
-                trainer.model.loss(g, Some(delta_tensor(&deltas, nn.diffusion.delta_max, &train_dev)), &mut rng)?;
-            let v = loss.clone().into_scalar::<f32>() as f64;
-            if !v.is_finite() {
-                bail!("planner update {step}: the diffusion loss is {v}");
-            }
-            trainer.apply(loss);
+            let v = planner_update(
+                &mut trainer,
+                &train_codes,
+                &mut train_sampler,
+                nn.diffusion.delta_max,
+                &mut rng,
+                &train_dev,
+            )?;
             window += v;
             if (step + 1) % 50 == 0 || step + 1 == o.steps {
                 let n = (step % 50 + 1) as f64;
@@ -298,6 +269,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         fresh,
         unet_dim: fresh_nn.unet.dim,
         latent_scale: fresh_nn.diffusion.latent_scale,
+        prediction: fresh_nn.diffusion.prediction,
         losses,
     };
     let out = o.out.clone().unwrap_or_else(|| o.run.join("probe-planner"));
@@ -334,7 +306,12 @@ impl ProbeReport {
         );
         m += &row("straight line g_0 → g_goal (renormalised)", &self.straight_line);
         let name = if self.fresh {
-            format!("fresh U-Net (dim {}, latent scale {})", self.unet_dim, self.latent_scale)
+            format!(
+                "fresh U-Net (dim {}, latent scale {}, {} prediction)",
+                self.unet_dim,
+                self.latent_scale,
+                self.prediction.name()
+            )
         } else {
             "the run's planner".into()
         };

@@ -49,6 +49,21 @@ pub fn run_networks(run: &Path, cfg: &Config) -> Result<(NnConfig, MinMaxNormali
     Ok((nn, state_norm))
 }
 
+/// The run's trained DTAMP networks: its latest DTAMP checkpoint, with the planner of the latest
+/// planner-only checkpoint (`train.planner_steps`) when the run has one.
+pub fn load_dtamp(run: &Path, nn: &NnConfig, device: &Device) -> Result<Dtamp> {
+    let (_, ckpt) = latest_checkpoint(run, "dtamp")?;
+    let mut dtamp = checkpoint::load_model(Dtamp::new(nn, device), &ckpt)?;
+    let planner_dir = run.join("checkpoints").join(PLANNER_STAGE);
+    if let Some((_, p)) = checkpoint::latest_valid(&planner_dir, |w| eprintln!("warning: {w}")) {
+        dtamp.planner = checkpoint::load_model(dtamp.planner, &p)?;
+    }
+    Ok(dtamp)
+}
+
+/// The checkpoint folder (under `checkpoints/`) of the planner-only stage.
+pub const PLANNER_STAGE: &str = "planner";
+
 /// Loads the trained DTAMP networks of a run and, when its method uses one, the frozen skill
 /// decoder (inference copies). A Play-LMP run has no DTAMP networks: an error says so.
 pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)> {
@@ -58,8 +73,7 @@ pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)>
         bail!("{}: a {} run has no DTAMP networks; evaluate it with --agent play_lmp", run.display(), method.name());
     }
     let (nn, state_norm) = run_networks(run, &cfg)?;
-    let (_, dtamp_ckpt) = latest_checkpoint(run, "dtamp")?;
-    let dtamp = checkpoint::load_model(Dtamp::new(&nn, device), &dtamp_ckpt)?;
+    let dtamp = load_dtamp(run, &nn, device)?;
     let skill_decoder = if method.uses_lmp() {
         let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
         Some(checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?.decoder)

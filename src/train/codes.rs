@@ -1,0 +1,74 @@
+//! The planner on frozen encoders: every frame of a play-data set encoded once into its milestone
+//! code g(s) = [g^a ; g^c], and one diffusion update of ε_θ on sequences of those codes. Used by the
+//! planner-only training stage (`train.planner_steps`) and by `dtamp probe-planner`.
+
+use crate::agent::to_vec;
+use crate::data::sampler::Sampler;
+use crate::nn::config::NnConfig;
+use crate::nn::dtamp::Dtamp;
+use crate::nn::planner::Planner;
+use crate::nn::trainer::Trainer;
+use crate::train::pipeline::obs_tensor;
+use anyhow::{Result, bail};
+use burn::prelude::*;
+use rand::Rng;
+
+/// Milestone codes of every frame of a play-data set (frames × D), encoded once.
+pub struct Codes {
+    g: Vec<f32>,
+    dim: usize,
+}
+
+impl Codes {
+    /// Encodes frames `0 … frames − 1` of `sampler`'s data with `model`'s (frozen) goal encoders.
+    pub fn encode(model: &Dtamp, nn: &NnConfig, sampler: &Sampler, frames: usize, device: &Device) -> Result<Codes> {
+        let dim = nn.goal_dim;
+        let mut g = Vec::with_capacity(frames * dim);
+        let mut chunk = Vec::with_capacity(256);
+        for start in (0..frames).step_by(256) {
+            chunk.clear();
+            chunk.extend(start..(start + 256).min(frames));
+            let obs = obs_tensor(sampler.frame_observations(&chunk), chunk.len(), 1, nn, device);
+            g.extend(to_vec(model.encode(&obs).squeeze_dim::<2>(1))?);
+        }
+        Ok(Codes { g, dim })
+    }
+
+    /// The code of one frame.
+    pub fn get(&self, frame: usize) -> &[f32] {
+        &self.g[frame * self.dim..(frame + 1) * self.dim]
+    }
+
+    /// Codes of `frames` (B × H) as a (B, H, D) tensor.
+    pub fn gather(&self, frames: &[usize], h: usize, device: &Device) -> Tensor<3> {
+        let v: Vec<f32> = frames.iter().flat_map(|&f| self.get(f).iter().copied()).collect();
+        Tensor::from_data(TensorData::new(v, [frames.len() / h, h, self.dim]), device)
+    }
+}
+
+/// Δ/Δ_max of each sequence, the planner's condition.
+pub fn delta_tensor(delta: &[usize], delta_max: usize, device: &Device) -> Tensor<1> {
+    let v: Vec<f32> = delta.iter().map(|&d| d as f32 / delta_max as f32).collect();
+    Tensor::from_data(TensorData::new(v, [delta.len()]), device)
+}
+
+/// One planner-only update on the next batch of `sampler`'s sequences, their codes looked up in
+/// `codes`; returns the diffusion loss (an error names a non-finite one before any weight moves).
+pub fn planner_update(
+    trainer: &mut Trainer<Planner>,
+    codes: &Codes,
+    sampler: &mut Sampler,
+    delta_max: usize,
+    rng: &mut impl Rng,
+    device: &Device,
+) -> Result<f64> {
+    let (frames, deltas) = sampler.next_sequences();
+    let g = codes.gather(&frames, trainer.model.horizon(), device);
+    let loss = trainer.model.loss(g, Some(delta_tensor(&deltas, delta_max, device)), rng)?;
+    let v = loss.clone().into_scalar::<f32>() as f64;
+    if !v.is_finite() {
+        bail!("planner update {}: the diffusion loss is {v}", trainer.updates);
+    }
+    trainer.apply(loss);
+    Ok(v)
+}
