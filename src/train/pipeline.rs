@@ -525,8 +525,7 @@ fn train_planner(
     let ckpt_dir = run_dir.join("checkpoints").join(PLANNER_STAGE);
     let sc = SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(nn, t.planner_batch) };
     let mut sampler = Sampler::new(Arc::clone(data), sc, opts.seed ^ 0x23)?;
-    println!("planner: encoding {} training frames with the frozen encoders", data.frames());
-    let codes = Codes::encode(&dtamp.valid(), nn, &sampler, data.frames(), &opts.device)?;
+    let encoders = dtamp.valid();
     let new_trainer = |p: Planner| Trainer::new(p, t.planner_lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
     let mut trainer = new_trainer(dtamp.planner);
     let mut start = 0;
@@ -540,6 +539,12 @@ fn train_planner(
     }
     sampler.counter = start as u64;
     let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress);
+    if start >= t.planner_steps {
+        return Ok(log.finish());
+    }
+    // Encoded only when updates are left (a resumed, finished stage skips it).
+    println!("planner: encoding {} training frames with the frozen encoders", data.frames());
+    let codes = Codes::encode(&encoders, nn, &sampler, data.frames(), &opts.device)?;
     for step in start..t.planner_steps {
         let mut rng = step_rng(opts.seed, 5, step);
         let v = planner_update(&mut trainer, &codes, &mut sampler, nn.diffusion.delta_max, &mut rng, &dev)
