@@ -112,7 +112,7 @@ pub struct EvaluateArgs {
     /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// dtamp, dtamp_replan, dtamp_no_planner, gcbc, play_lmp or replay (default: eval.agent; runs
+    /// dtamp, dtamp_replan, dtamp_no_planner, dtamp_recorded, gcbc, play_lmp, replay or skill_replay (default: eval.agent; runs
     /// of the gcbc and play_lmp methods use their own agent).
     #[arg(long)]
     pub agent: Option<String>,
@@ -134,6 +134,9 @@ pub struct EvaluateArgs {
     /// τ_lim: steps before a milestone is given up (default: eval.tau_lim).
     #[arg(long)]
     pub tau_lim: Option<usize>,
+    /// Skill decoder output → action: mean (the reference), mode or sample (default: eval.skill_action).
+    #[arg(long)]
+    pub skill_action: Option<String>,
     /// Robustness: probability of a random action per step (default: the run's sim.random_action_prob).
     #[arg(long)]
     pub random_action_prob: Option<f64>,
@@ -450,6 +453,15 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
             delta_target: a.delta_target,
             delta: a.delta,
             tau_lim: a.tau_lim,
+            skill_action: a
+                .skill_action
+                .as_deref()
+                .map(|v| {
+                    toml::Value::String(v.into())
+                        .try_into::<crate::nn::lmp::SkillAction>()
+                        .map_err(|_| anyhow::anyhow!("--skill-action {v}: unknown rule; choose mean, mode or sample"))
+                })
+                .transpose()?,
         },
         random_action_prob: a.random_action_prob,
         seed: a.run.seed,

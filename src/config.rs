@@ -2,6 +2,7 @@
 //! the binary; `--config FILE` replaces it. Unknown keys and out-of-range values are rejected
 //! before any work starts, with an error naming the file, the key and the value.
 
+use crate::nn::lmp::SkillAction;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -44,6 +45,9 @@ pub enum AgentKind {
     DtampReplan,
     /// DTAMP without the planner: the actor aims straight at the goal image (an ablation).
     DtampNoPlanner,
+    /// A diagnostic of actor + skill decoder: the milestones are the pair's recorded frames every
+    /// `skill_duration` steps (a perfect plan), followed like a planned one.
+    DtampRecorded,
     /// Re-executes the pair's recorded actions: a check of the harness itself, and the open-loop
     /// baseline of the robustness experiment (a plan replayed without feedback).
     Replay,
@@ -52,6 +56,9 @@ pub enum AgentKind {
     /// Play-LMP (a `play_lmp` run): a skill z ~ p(z | s, g) from the proposal prior every
     /// `skill_duration` steps (TACO-RL's protocol), decoded into actions.
     PlayLmp,
+    /// A diagnostic of the skill decoder: the recognition network's skills of the pair's recorded
+    /// windows, executed by the decoder in closed loop (any run with a Play-LMP model).
+    SkillReplay,
 }
 
 impl AgentKind {
@@ -60,15 +67,17 @@ impl AgentKind {
             AgentKind::Dtamp => "dtamp",
             AgentKind::DtampReplan => "dtamp_replan",
             AgentKind::DtampNoPlanner => "dtamp_no_planner",
+            AgentKind::DtampRecorded => "dtamp_recorded",
             AgentKind::Replay => "replay",
             AgentKind::Gcbc => "gcbc",
             AgentKind::PlayLmp => "play_lmp",
+            AgentKind::SkillReplay => "skill_replay",
         }
     }
 
     pub fn parse(s: &str) -> Result<AgentKind, String> {
         toml::Value::String(s.to_string()).try_into::<AgentKind>().map_err(|_| {
-            format!("unknown agent `{s}`; choose dtamp, dtamp_replan, dtamp_no_planner, gcbc, play_lmp or replay")
+            format!("unknown agent `{s}`; choose dtamp, dtamp_replan, dtamp_no_planner, dtamp_recorded, gcbc, play_lmp, replay or skill_replay")
         })
     }
 }
@@ -189,6 +198,10 @@ pub struct EvalConfig {
     pub tau_lim: usize,
     /// Steps one skill z is executed before the actor is asked again.
     pub skill_duration: usize,
+    /// How the Play-LMP skill decoder's action distribution becomes the executed action: "mean"
+    /// (the reference: the mixture mean), "mode" (the most probable component's μ) or "sample".
+    #[serde(default)]
+    pub skill_action: SkillAction,
     pub sampler: EvalSampler,
     /// Pair order: "shortest" first (the reference) or "spread" evenly over the index.
     pub pair_order: PairOrder,
@@ -493,6 +506,15 @@ mod tests {
         let text = DEFAULT_TOML.replace("substeps = 8", "substeps = 8\nsubstepz = 3");
         let err = Config::from_toml_str(&text, "x.toml").unwrap_err().to_string();
         assert!(err.contains("x.toml") && err.contains("substepz"), "{err}");
+    }
+
+    #[test]
+    fn unknown_skill_action_is_named() {
+        let text = DEFAULT_TOML.replace("skill_action = \"mean\"", "skill_action = \"median\"");
+        let err = Config::from_toml_str(&text, "z.toml").unwrap_err().to_string();
+        assert!(err.contains("z.toml") && err.contains("median") && err.contains("skill_action"), "{err}");
+        let text = DEFAULT_TOML.replace("skill_action = \"mean\"\n", "");
+        assert_eq!(Config::from_toml_str(&text, "old.toml").unwrap().eval.skill_action, SkillAction::Mean);
     }
 
     #[test]

@@ -276,6 +276,26 @@ fn dml_probabilities_over_the_bins_sum_to_one() {
 }
 
 #[test]
+fn dml_mode_picks_the_likeliest_component_and_samples_follow_the_mixture() {
+    let device = cpu();
+    // One dim, two components: μ = (−0.6, 0.4), weights softmax(0, ln 3) = (0.25, 0.75), tiny scales.
+    let t = |v: [f32; 2]| Tensor::<1>::from_floats(v, &device).reshape([1, 1, 1, 2]);
+    let dml = Dml { means: t([-0.6, 0.4]), log_scales: t([-6.0, -6.0]), logits: t([0.0, 3f32.ln()]) };
+    let mean = to_vec(dml.mean())[0];
+    assert!((mean - (0.25 * -0.6 + 0.75 * 0.4)).abs() < 1e-6, "mixture mean {mean}");
+    assert_eq!(to_vec(dml.mode()), vec![0.4], "the mode is the heavier component's μ");
+    let mut r = rng(11);
+    let draws: Vec<f32> = (0..2000).flat_map(|_| to_vec(dml.sample(-7.0, &mut r))).collect();
+    let near = |m: f32| draws.iter().filter(|&&x| (x - m).abs() < 0.05).count() as f64 / draws.len() as f64;
+    assert!((near(0.4) - 0.75).abs() < 0.04 && (near(-0.6) - 0.25).abs() < 0.04, "{} {}", near(0.4), near(-0.6));
+    // Wide components are clipped to the action range.
+    let wide = Dml { means: t([0.9, -0.9]), log_scales: t([1.0, 1.0]), logits: t([0.0, 0.0]) };
+    let draws: Vec<f32> = (0..500).flat_map(|_| to_vec(wide.sample(-7.0, &mut r))).collect();
+    assert!(draws.iter().all(|x| (-1.0..=1.0).contains(x)));
+    assert!(draws.iter().any(|&x| x == 1.0) && draws.iter().any(|&x| x == -1.0));
+}
+
+#[test]
 fn inpainted_endpoints_stay_exact_through_sampling() {
     let cfg = NnConfig::tiny();
     let device = cpu();

@@ -127,6 +127,31 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let r = dtamp::eval::evaluate(&thresholds).unwrap();
     assert_eq!(r.agent, "DTAMP [δ 0.5, τ_lim 8]");
     assert!(run.join("eval-d-0.5-tlim-8/report.json").exists());
+    // And the skill decoder's action rule, for DTAMP and for the Play-LMP baseline.
+    let sampled = dtamp::eval::EvalOpts {
+        planner: dtamp::eval::PlannerOverrides {
+            skill_action: Some(dtamp::nn::lmp::SkillAction::Sample),
+            ..Default::default()
+        },
+        ..thresholds
+    };
+    let r = dtamp::eval::evaluate(&sampled).unwrap();
+    assert_eq!(r.agent, "DTAMP [skill action sample]");
+    assert!(run.join("eval-skill-action-sample/report.json").exists());
+    let lmp = dtamp::eval::EvalOpts { agent: Some(dtamp::config::AgentKind::PlayLmp), ..sampled };
+    assert_eq!(dtamp::eval::evaluate(&lmp).unwrap().agent, "Play-LMP [skill action sample]");
+    assert!(run.join("eval-play_lmp-skill-action-sample/report.json").exists());
+    // The diagnostics: recorded skills through the decoder, recorded milestones through the actor.
+    let diag = |agent| dtamp::eval::EvalOpts { agent: Some(agent), planner: Default::default(), ..lmp.clone() };
+    let r = dtamp::eval::evaluate(&diag(dtamp::config::AgentKind::SkillReplay)).unwrap();
+    assert_eq!(r.agent, "skill replay (recorded skills, closed loop)");
+    for x in &r.rollouts {
+        let (start, end) = (x.start, x.end);
+        assert_eq!(x.plans, (end - start).div_ceil(cfg.eval.skill_duration), "one recorded skill per 16 frames");
+    }
+    let r = dtamp::eval::evaluate(&diag(dtamp::config::AgentKind::DtampRecorded)).unwrap();
+    assert_eq!(r.agent, "DTAMP with recorded milestones");
+    assert!(r.rollouts.iter().all(|x| x.plans == 1) && run.join("eval-dtamp_recorded/report.json").exists());
 
     // An interrupted run (stopped after 10 DTAMP updates) resumed to 16 equals the uninterrupted one.
     let (mut cfg2, root2) = tiny("resume");

@@ -18,12 +18,13 @@ use super::{
 };
 use crate::nn::config::{NnConfig, ObsMode, PlannerConfig};
 use crate::nn::dtamp::Dtamp;
-use crate::nn::lmp::SkillDecoder;
+use crate::nn::lmp::{SkillAction, SkillDecoder};
 use crate::nn::perception::{MinMaxNormalizer, Obs};
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::collections::HashMap;
 use std::time::Instant;
 
 /// How the agent uses the milestone planner.
@@ -35,6 +36,9 @@ pub enum PlanMode {
     Replan,
     /// No planner: the only milestone is g_goal (the actor aims straight at the goal).
     None,
+    /// A diagnostic instead of the planner: the milestones are the codes of the pair's recorded
+    /// frames every `skill_duration` steps, then g_goal (set with [`DtampAgent::with_recorded`]).
+    Recorded,
 }
 
 /// The trained networks the agent needs (inference copies, no autodiff).
@@ -50,6 +54,8 @@ pub struct DtampPolicy {
 
 struct Slot {
     start: Observation,
+    /// The pair's recorded milestone frames (`PlanMode::Recorded` only).
+    recorded: Vec<Observation>,
     goal: Observation,
     /// g_goal, kept for re-planning.
     g_goal: Vec<f32>,
@@ -66,9 +72,13 @@ pub struct DtampAgent {
     planner: PlannerConfig,
     params: TrackerParams,
     mode: PlanMode,
+    /// How the skill decoder's output becomes the action (`eval.skill_action`).
+    action: SkillAction,
     slots: Vec<Option<Slot>>,
     rng: ChaCha8Rng,
     name: String,
+    /// `PlanMode::Recorded`: each pair's recorded milestone frames, keyed by its start frame.
+    recorded: HashMap<usize, Vec<Observation>>,
 }
 
 impl DtampAgent {
@@ -78,6 +88,7 @@ impl DtampAgent {
         planner: PlannerConfig,
         mut params: TrackerParams,
         mode: PlanMode,
+        action: SkillAction,
         seed: u64,
         name: &str,
     ) -> Self {
@@ -90,10 +101,18 @@ impl DtampAgent {
             planner,
             params,
             mode,
+            action,
             slots: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD7A3),
             name: name.to_string(),
+            recorded: HashMap::new(),
         }
+    }
+
+    /// The recorded milestone frames of each pair (by start frame) for `PlanMode::Recorded`.
+    pub fn with_recorded(mut self, recorded: HashMap<usize, Vec<Observation>>) -> Self {
+        self.recorded = recorded;
+        self
     }
 
     pub fn policy(&self) -> &DtampPolicy {
@@ -142,6 +161,21 @@ impl DtampAgent {
         let plans = match self.mode {
             PlanMode::None => gg.iter().map(|g| vec![g.clone()]).collect(),
             PlanMode::Once | PlanMode::Replan => self.plan(&g0, &gg)?,
+            PlanMode::Recorded => {
+                let frames: Vec<&Observation> =
+                    pending.iter().flat_map(|&s| &self.slots[s].as_ref().expect("active slot").recorded).collect();
+                let mut codes = if frames.is_empty() { vec![] } else { self.encode(&frames)? }.into_iter();
+                pending
+                    .iter()
+                    .zip(&gg)
+                    .map(|(&s, g)| {
+                        let n = self.slots[s].as_ref().expect("active slot").recorded.len();
+                        let mut plan: Vec<Vec<f32>> = codes.by_ref().take(n).collect();
+                        plan.push(g.clone());
+                        plan
+                    })
+                    .collect()
+            }
         };
         let share = t0.elapsed().as_secs_f64() / pending.len() as f64;
         for ((&s, plan), g_goal) in pending.iter().zip(plans).zip(gg) {
@@ -169,12 +203,19 @@ impl Agent for DtampAgent {
         self.policy.nn.obs == ObsMode::Rgb
     }
 
-    fn begin(&mut self, slot: usize, _episode: Episode, start: &Observation, goal: &Observation) -> Result<()> {
+    fn begin(&mut self, slot: usize, episode: Episode, start: &Observation, goal: &Observation) -> Result<()> {
         if self.slots.len() <= slot {
             self.slots.resize_with(slot + 1, || None);
         }
+        let recorded = match self.mode {
+            PlanMode::Recorded => self.recorded.get(&episode.start).cloned().ok_or_else(|| {
+                anyhow!("recorded milestones: no recorded frames for the pair starting at frame {}", episode.start)
+            })?,
+            _ => Vec::new(),
+        };
         self.slots[slot] = Some(Slot {
             start: start.clone(),
+            recorded,
             goal: goal.clone(),
             g_goal: Vec::new(),
             tracker: None,
@@ -252,7 +293,7 @@ impl Agent for DtampAgent {
             zs.push(z.as_slice());
             states.push(hidden);
         }
-        decode_step(decoder, &self.policy.nn, &frames, &zs, &mut states)
+        decode_step(decoder, &self.policy.nn, &frames, &zs, &mut states, self.action, &mut self.rng)
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

@@ -11,14 +11,17 @@ pub mod dtamp;
 pub mod milestones;
 pub mod play_lmp;
 pub mod replay;
+pub mod skill_replay;
 
 use crate::data::augment::normalize_chw;
 use crate::data::sampler::STATE_DIM;
+use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, ObsMode};
-use crate::nn::lmp::{DecoderState, SkillDecoder};
+use crate::nn::lmp::{DecoderState, SkillAction, SkillDecoder};
 use crate::nn::perception::{MinMaxNormalizer, Obs};
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
+use rand::Rng;
 
 /// What an agent sees at one step.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,6 +98,26 @@ pub fn observation_tensor(nn: &NnConfig, norm: &MinMaxNormalizer, dev: &Device, 
     }
 }
 
+/// What an agent would have seen at a recorded dataset frame (the static image for `Rgb`, the
+/// raw robot_obs ‖ scene_obs for `State`).
+pub fn recorded_observation(ds: &Dataset, mode: ObsMode, frame: usize) -> Result<Observation> {
+    let mut o = Observation::empty();
+    match mode {
+        ObsMode::Rgb => {
+            let size = ds.meta.static_size as usize;
+            o.image = vec![0; size * size * 3];
+            ds.static_image(frame, &mut o.image)?;
+        }
+        ObsMode::State => {
+            let low = ds.low(frame)?;
+            for (k, v) in low.robot_obs.iter().chain(&low.scene_obs).enumerate().take(STATE_DIM) {
+                o.state[k] = *v as f32;
+            }
+        }
+    }
+    Ok(o)
+}
+
 /// A network output as one flat vector.
 pub fn to_vec(t: Tensor<2>) -> Result<Vec<f32>> {
     t.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading a network output: {e:?}"))
@@ -124,6 +147,8 @@ pub fn decode_step(
     frames: &Obs,
     z: &[&[f32]],
     states: &mut [&mut SkillState],
+    rule: SkillAction,
+    rng: &mut impl Rng,
 ) -> Result<Vec<[f64; 7]>> {
     let b = z.len();
     let dev = frames.device();
@@ -142,7 +167,8 @@ pub fn decode_step(
             Tensor::from_data(TensorData::new(v, [b, hsize]), &dev)
         })
         .collect();
-    let (actions, state) = decoder.step(frames, zt, Some(&DecoderState { hidden }));
+    let (dist, state) = decoder.forward(frames, zt, Some(&DecoderState { hidden }));
+    let actions = dist.action(rule, nn.lmp.log_scale_min, rng).squeeze_dim::<2>(1);
     let actions = to_vec(actions)?;
     let state: Vec<Vec<f32>> = state.hidden.into_iter().map(to_vec).collect::<Result<_>>()?;
     for (i, s) in states.iter_mut().enumerate() {

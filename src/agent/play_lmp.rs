@@ -5,7 +5,7 @@
 
 use super::{Agent, AgentTrace, Episode, Observation, SkillState, decode_step, observation_tensor, rows, to_vec};
 use crate::nn::config::{NnConfig, ObsMode};
-use crate::nn::lmp::Lmp;
+use crate::nn::lmp::{Lmp, SkillAction};
 use crate::nn::perception::MinMaxNormalizer;
 use anyhow::Result;
 use burn::prelude::*;
@@ -34,24 +34,34 @@ pub struct PlayLmpAgent {
     policy: LmpPolicy,
     /// Steps one skill is executed before the prior is asked again (TACO-RL: 15; ours: 16).
     replan_every: usize,
+    /// How the skill decoder's output becomes the action (`eval.skill_action`).
+    action: SkillAction,
     slots: Vec<Option<Slot>>,
     rng: ChaCha8Rng,
+    label: String,
 }
 
 impl PlayLmpAgent {
-    pub fn new(policy: LmpPolicy, replan_every: usize, seed: u64) -> Self {
+    pub fn new(policy: LmpPolicy, replan_every: usize, action: SkillAction, seed: u64) -> Self {
         PlayLmpAgent {
             policy,
             replan_every: replan_every.max(1),
+            action,
             slots: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x1A4B),
+            label: "Play-LMP".into(),
         }
+    }
+
+    /// Renames the agent in its reports (e.g. "Play-LMP [skill action mode]").
+    pub fn set_label(&mut self, label: String) {
+        self.label = label;
     }
 }
 
 impl Agent for PlayLmpAgent {
     fn name(&self) -> &str {
-        "Play-LMP"
+        &self.label
     }
 
     fn needs_images(&self) -> bool {
@@ -100,7 +110,7 @@ impl Agent for PlayLmpAgent {
             zs.push(z.as_slice());
             states.push(hidden);
         }
-        decode_step(&p.lmp.decoder, &p.nn, &frames, &zs, &mut states)
+        decode_step(&p.lmp.decoder, &p.nn, &frames, &zs, &mut states, self.action, &mut self.rng)
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

@@ -7,14 +7,16 @@ pub mod dump;
 pub mod report;
 pub mod rollout;
 
-use crate::agent::Agent;
 use crate::agent::dtamp::{DtampAgent, DtampPolicy, PlanMode};
 use crate::agent::milestones::TrackerParams;
 use crate::agent::play_lmp::PlayLmpAgent;
 use crate::agent::replay::ReplayAgent;
+use crate::agent::skill_replay::SkillReplayAgent;
+use crate::agent::{Agent, Observation, recorded_observation};
 use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder};
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::{PlannerConfig, SamplerKind};
+use crate::nn::lmp::SkillAction;
 use crate::sim::tasks::TaskSet;
 use anyhow::{Context, Result, bail};
 use burn::prelude::Device;
@@ -80,6 +82,8 @@ pub struct PlannerOverrides {
     pub delta: Option<f64>,
     /// τ_lim: steps before a milestone is given up (`eval.tau_lim`).
     pub tau_lim: Option<usize>,
+    /// How the skill decoder's output becomes an action (`eval.skill_action`).
+    pub skill_action: Option<SkillAction>,
 }
 
 /// The run's config with the command line's overrides applied (and validated). Without
@@ -118,6 +122,9 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
             bail!("--tau-lim must be ≥ 1");
         }
         e.tau_lim = t;
+    }
+    if let Some(a) = p.skill_action {
+        e.skill_action = a;
     }
     if let Some(n) = o.rollouts {
         e.rollouts = n;
@@ -214,7 +221,13 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
     if e.tau_lim != run.tau_lim {
         v.push(format!("τ_lim {}", e.tau_lim));
     }
+    v.extend(skill_action_variant(e, run));
     v
+}
+
+/// "skill action mode" when the decoder's action rule differs from the run's own.
+fn skill_action_variant(e: &EvalConfig, run: &EvalConfig) -> Option<String> {
+    (e.skill_action != run.skill_action).then(|| format!("skill action {}", e.skill_action.name()))
 }
 
 pub fn tracker_params(e: &EvalConfig) -> TrackerParams {
@@ -238,10 +251,17 @@ pub fn agent_label(method: Method, kind: AgentKind) -> String {
         AgentKind::Gcbc => "GCBC".into(),
         AgentKind::PlayLmp => "Play-LMP".into(),
         AgentKind::Replay => "replay (open loop)".into(),
+        AgentKind::SkillReplay => "skill replay (recorded skills, closed loop)".into(),
         AgentKind::Dtamp => base.into(),
         AgentKind::DtampReplan => format!("{base} + Replanning"),
         AgentKind::DtampNoPlanner => format!("{base} without planner"),
+        AgentKind::DtampRecorded => format!("{base} with recorded milestones"),
     }
+}
+
+/// "DTAMP [DDPM-300, δ 0.5]": an agent's label with its evaluation variant, if any.
+fn with_variant(label: String, variant: &[String]) -> String {
+    if variant.is_empty() { label } else { format!("{label} [{}]", variant.join(", ")) }
 }
 
 /// The DTAMP-network agent of a run (DTAMP, its ablations, GCBC); `label` names its reports.
@@ -249,10 +269,27 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) 
     let planner = planner_config(&policy.nn.planner, e);
     let mode = match e.agent {
         AgentKind::DtampReplan => PlanMode::Replan,
+        AgentKind::DtampRecorded => PlanMode::Recorded,
         AgentKind::DtampNoPlanner | AgentKind::Gcbc => PlanMode::None,
-        AgentKind::Dtamp | AgentKind::Replay | AgentKind::PlayLmp => PlanMode::Once,
+        AgentKind::Dtamp | AgentKind::Replay | AgentKind::PlayLmp | AgentKind::SkillReplay => PlanMode::Once,
     };
-    DtampAgent::new(policy, planner, tracker_params(e), mode, seed, label)
+    DtampAgent::new(policy, planner, tracker_params(e), mode, e.skill_action, seed, label)
+}
+
+/// Each pair's recorded frames start + kD (k ≥ 1, before its end) as milestone observations.
+fn recorded_milestones(
+    ds: &Dataset,
+    pairs: &[Pair],
+    mode: crate::nn::config::ObsMode,
+    spacing: usize,
+) -> Result<std::collections::HashMap<usize, Vec<Observation>>> {
+    pairs
+        .iter()
+        .map(|p| {
+            let frames = (p.start + spacing.max(1)..p.end).step_by(spacing.max(1));
+            Ok((p.start, frames.map(|f| recorded_observation(ds, mode, f)).collect::<Result<Vec<_>>>()?))
+        })
+        .collect()
 }
 
 /// The replay agent for `pairs` (their recorded actions, read from the dataset).
@@ -302,10 +339,24 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     let (mut agent, gifs, variant): (Box<dyn Agent>, usize, Vec<String>) = match e.agent {
         AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, vec![]),
         AgentKind::PlayLmp => {
-            let (_, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
-            (Box::new(PlayLmpAgent::new(policy, e.skill_duration, o.seed)), e.gif_rollouts, vec![])
+            let (run_cfg, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
+            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().collect();
+            let mut agent = PlayLmpAgent::new(policy, e.skill_duration, e.skill_action, o.seed);
+            agent.set_label(with_variant(agent_label(method, e.agent), &variant));
+            (Box::new(agent), e.gif_rollouts, variant)
         }
-        AgentKind::Dtamp | AgentKind::DtampReplan | AgentKind::DtampNoPlanner | AgentKind::Gcbc => {
+        AgentKind::SkillReplay => {
+            let (run_cfg, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
+            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().collect();
+            let label = with_variant(agent_label(method, e.agent), &variant);
+            let agent = SkillReplayAgent::new(policy, &ds, &pairs, e.skill_duration, e.skill_action, o.seed, &label)?;
+            (Box::new(agent), e.gif_rollouts, variant)
+        }
+        AgentKind::Dtamp
+        | AgentKind::DtampReplan
+        | AgentKind::DtampNoPlanner
+        | AgentKind::DtampRecorded
+        | AgentKind::Gcbc => {
             let (run_cfg, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
             if e.agent == AgentKind::Gcbc && method != Method::Gcbc {
                 bail!(
@@ -319,11 +370,13 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
             }
             let variant = planner_variant(&policy.nn.planner, policy.nn.diffusion.steps, &e, &run_cfg.eval);
             let variant = if e.agent == AgentKind::Gcbc { vec![] } else { variant };
-            let mut label = agent_label(method, e.agent);
-            if !variant.is_empty() {
-                label = format!("{label} [{}]", variant.join(", "));
+            let label = with_variant(agent_label(method, e.agent), &variant);
+            let obs_mode = policy.nn.obs;
+            let mut agent = dtamp_agent(policy, &e, o.seed, &label);
+            if e.agent == AgentKind::DtampRecorded {
+                agent = agent.with_recorded(recorded_milestones(&ds, &pairs, obs_mode, e.skill_duration)?);
             }
-            (Box::new(dtamp_agent(policy, &e, o.seed, &label)), e.gif_rollouts, variant)
+            (Box::new(agent), e.gif_rollouts, variant)
         }
     };
     // The report's label: the agent, and the robustness experiment's noise level when there is one

@@ -11,6 +11,7 @@
 
 use burn::prelude::*;
 use burn::tensor::activation::{log_softmax, sigmoid, softmax, softplus};
+use rand::Rng;
 
 /// Mixture parameters, each (B, T, A, K_mix).
 #[derive(Debug, Clone)]
@@ -50,6 +51,31 @@ impl Dml {
     pub fn mean(&self) -> Tensor<3> {
         (softmax(self.logits.clone(), 3) * self.means.clone()).sum_dim(3).squeeze_dim(3)
     }
+
+    /// (B, T, A) μ_j of the component with the largest mixture logit π_j (not clamped).
+    pub fn mode(&self) -> Tensor<3> {
+        self.means.clone().gather(3, self.logits.clone().argmax(3)).squeeze_dim(3)
+    }
+
+    /// (B, T, A) one draw from the mixture: j by Gumbel-max over π, then μ_j + s_j·logit(u) with
+    /// u ~ U(0, 1) and log s_j clamped at `log_scale_min` (as in the likelihood), clipped to [−1, 1].
+    pub fn sample(&self, log_scale_min: f64, rng: &mut impl Rng) -> Tensor<3> {
+        let dims = self.logits.dims();
+        let u = uniform_open([dims[0], dims[1], dims[2], dims[3] + 1], &self.logits.device(), rng);
+        let gumbel = u.clone().narrow(3, 0, dims[3]).log().neg().log().neg();
+        let j = (self.logits.clone() + gumbel).argmax(3);
+        let mu = self.means.clone().gather(3, j.clone());
+        let s = self.log_scales.clone().gather(3, j).clamp_min(log_scale_min).exp();
+        let v = u.narrow(3, dims[3], 1);
+        let logit = v.clone().log() - v.neg().add_scalar(1.0).log();
+        (mu + s * logit).clamp(-1.0, 1.0).squeeze_dim(3)
+    }
+}
+
+/// U(ε, 1 − ε) draws (ε = 1e-6, so logs stay finite).
+fn uniform_open(shape: [usize; 4], device: &Device, rng: &mut impl Rng) -> Tensor<4> {
+    let v: Vec<f32> = (0..shape.iter().product()).map(|_| rng.random_range(1e-6f32..1.0 - 1e-6)).collect();
+    Tensor::from_data(TensorData::new(v, shape), device)
 }
 
 /// log Σ exp over the last dimension of a rank-4 tensor, stabilised by the (detached) maximum.

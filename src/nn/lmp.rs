@@ -24,6 +24,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::log_sigmoid;
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 
 /// A diagonal Gaussian over pre-tanh skills; samples and the mean pass through tanh.
 #[derive(Debug, Clone)]
@@ -141,11 +142,48 @@ pub struct ActionDistribution {
     pub gripper_logit: Tensor<3>,
 }
 
+/// How the skill decoder's action distribution becomes the executed action.
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum SkillAction {
+    /// The reference: Σ_j softmax(π)_j μ_j per end-effector dim (between the modes when unsure).
+    #[default]
+    Mean,
+    /// μ of the most probable component per dim (ours: one of the data's modes, never a blend).
+    Mode,
+    /// A draw: component j ~ softmax(π), then a logistic sample around μ_j, clipped to [−1, 1].
+    Sample,
+}
+
+impl SkillAction {
+    pub fn name(self) -> &'static str {
+        match self {
+            SkillAction::Mean => "mean",
+            SkillAction::Mode => "mode",
+            SkillAction::Sample => "sample",
+        }
+    }
+}
+
 impl ActionDistribution {
     /// (B, T, A) deterministic actions: the mixture mean for the eef dims, ±1 for the gripper.
     pub fn deterministic(&self) -> Tensor<3> {
-        let g = self.gripper_logit.clone().greater_elem(0.0).float().mul_scalar(2.0).sub_scalar(1.0);
-        Tensor::cat(vec![self.eef.mean(), g], 2)
+        Tensor::cat(vec![self.eef.mean(), self.gripper()], 2)
+    }
+
+    /// (B, T, A) actions by `rule` for the eef dims (`log_scale_min` clamps a sample's log-scale),
+    /// the gripper ±1 by the sign of its logit.
+    pub fn action(&self, rule: SkillAction, log_scale_min: f64, rng: &mut impl Rng) -> Tensor<3> {
+        let eef = match rule {
+            SkillAction::Mean => self.eef.mean(),
+            SkillAction::Mode => self.eef.mode(),
+            SkillAction::Sample => self.eef.sample(log_scale_min, rng),
+        };
+        Tensor::cat(vec![eef, self.gripper()], 2)
+    }
+
+    fn gripper(&self) -> Tensor<3> {
+        self.gripper_logit.clone().greater_elem(0.0).float().mul_scalar(2.0).sub_scalar(1.0)
     }
 }
 
