@@ -292,7 +292,7 @@ fn dml_mode_picks_the_likeliest_component_and_samples_follow_the_mixture() {
     let wide = Dml { means: t([0.9, -0.9]), log_scales: t([1.0, 1.0]), logits: t([0.0, 0.0]) };
     let draws: Vec<f32> = (0..500).flat_map(|_| to_vec(wide.sample(-7.0, &mut r))).collect();
     assert!(draws.iter().all(|x| (-1.0..=1.0).contains(x)));
-    assert!(draws.iter().any(|&x| x == 1.0) && draws.iter().any(|&x| x == -1.0));
+    assert!(draws.contains(&1.0) && draws.contains(&-1.0));
 }
 
 #[test]
