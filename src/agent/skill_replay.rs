@@ -12,6 +12,7 @@ use super::{
     Agent, AgentTrace, Episode, Observation, SkillState, decode_step, observation_tensor, recorded_observation, rows,
     to_vec,
 };
+use crate::data::sampler::window_slot;
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::ObsMode;
 use crate::nn::lmp::SkillAction;
@@ -94,9 +95,10 @@ fn recognise(policy: &LmpPolicy, ds: &Dataset, windows: &[(usize, usize)]) -> Re
     for &(f, l) in windows {
         let recorded = ds.rel_actions(f, f + l)?;
         for i in 0..t {
-            frames.push(recorded_observation(ds, policy.nn.obs, f + i.min(l))?);
-            let mut a = recorded[i.min(l - 1)].map(|x| x as f32);
-            if i >= l {
+            let (frame, action_frame, pad) = window_slot(f, l, i);
+            frames.push(recorded_observation(ds, policy.nn.obs, frame)?);
+            let mut a = recorded[action_frame - f].map(|x| x as f32);
+            if pad {
                 a[..6].fill(0.0);
             }
             actions.extend_from_slice(&a);

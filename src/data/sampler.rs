@@ -110,6 +110,13 @@ impl SkillTable {
     }
 }
 
+/// Slot i of the padded window [f, f + ℓ): (the frame shown, the frame whose action is used, whether
+/// the slot is padding). Padding shows the frame after the window with the last action's gripper
+/// command and zero end-effector motion (the caller zeroes it), as the reference pads.
+pub fn window_slot(f: usize, l: usize, i: usize) -> (usize, usize, bool) {
+    if i < l { (f + i, f + i, false) } else { (f + l, f + l - 1, true) }
+}
+
 /// What the DTAMP actor imitates at each milestone.
 #[derive(Debug, Clone)]
 pub enum ActionSource {
@@ -339,9 +346,10 @@ impl Sampler {
         let mut actions = Vec::with_capacity(windows.len() * tmax * 7);
         for &(f, l) in windows {
             for i in 0..tmax {
-                frames.push(if i < l { f + i } else { f + l });
-                let mut a = self.data.rel_actions[f + i.min(l - 1)];
-                if i >= l {
+                let (frame, action_frame, pad) = window_slot(f, l, i);
+                frames.push(frame);
+                let mut a = self.data.rel_actions[action_frame];
+                if pad {
                     a[..6].fill(0.0);
                 }
                 actions.extend_from_slice(&a);
