@@ -3,10 +3,15 @@
 //! The backward direction runs a second GRU on the time-reversed sequence and re-reverses its
 //! outputs; layer l + 1 reads the concatenation of both directions of layer l.
 //!
-//! The sequence loop ([`gru_sequence`]) evaluates Burn's `Gru` equations on its parameters with
-//! the three gates fused: one matmul for all T input projections and one hidden matmul per step
-//! (Burn's own loop does six matmuls and a full-tensor `slice_assign` per step, ~1.5× slower here).
+//! Sequences (T > 1) on libtorch run as one native `at::gru` call per stack ([`torch_gru`]); the
+//! op-by-op loop ([`gru_sequence`]) serves single control steps, other backends, and as the
+//! reference the native path is tested against (outputs and every gradient).
+//!
+//! The loop evaluates Burn's `Gru` equations on its parameters with the three gates fused: one
+//! matmul for all T input projections and one hidden matmul per step (Burn's own loop does six
+//! matmuls and a full-tensor `slice_assign` per step, ~1.5× slower here).
 
+use crate::nn::torch_gru;
 use burn::nn::{Gru, GruConfig, Initializer, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
@@ -74,6 +79,9 @@ pub struct StackedGru {
     /// Empty when unidirectional.
     bwd: Vec<Gru>,
     hidden: usize,
+    /// Run through [`torch_gru`] (one `at::gru` call) where possible.
+    #[module(skip)]
+    native: bool,
 }
 
 fn gru(d_in: usize, hidden: usize, device: &Device) -> Gru {
@@ -89,6 +97,7 @@ impl StackedGru {
             fwd: (0..layers).map(|l| gru(input(l), hidden, device)).collect(),
             bwd: if bidirectional { (0..layers).map(|l| gru(input(l), hidden, device)).collect() } else { vec![] },
             hidden,
+            native: true,
         }
     }
 
@@ -104,6 +113,15 @@ impl StackedGru {
     /// Returns the last layer's outputs (B, T, hidden) and every layer's final state.
     pub fn forward(&self, x: Tensor<3>, state: Option<&[Tensor<2>]>) -> (Tensor<3>, Vec<Tensor<2>>) {
         assert!(self.bwd.is_empty(), "StackedGru::forward on a bidirectional GRU");
+        // One control step (T = 1) is cheaper op by op than re-laying out the weights for at::gru.
+        if self.native && x.dims()[1] > 1 {
+            let h0 = state.map(|s| Tensor::stack(s.to_vec(), 0));
+            let grus: Vec<&Gru> = self.fwd.iter().collect();
+            if let Some((out, hn)) = torch_gru::stacked_gru(&grus, false, x.clone(), h0) {
+                let finals = (0..self.fwd.len()).map(|l| hn.clone().narrow(0, l, 1).squeeze_dim(0)).collect();
+                return (out, finals);
+            }
+        }
         let [_, t, _] = x.dims();
         let mut h = x;
         let mut finals = Vec::with_capacity(self.fwd.len());
@@ -118,6 +136,13 @@ impl StackedGru {
     /// in the original time order.
     pub fn forward_bidirectional(&self, x: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
         assert_eq!(self.bwd.len(), self.fwd.len(), "StackedGru::forward_bidirectional on a unidirectional GRU");
+        if self.native {
+            let grus: Vec<&Gru> = self.fwd.iter().zip(&self.bwd).flat_map(|(f, b)| [f, b]).collect();
+            if let Some((out, _)) = torch_gru::stacked_gru(&grus, true, x.clone(), None) {
+                let h = self.hidden;
+                return (out.clone().narrow(2, 0, h), out.narrow(2, h, h));
+            }
+        }
         let mut h = x;
         let mut out = None;
         for (f, b) in self.fwd.iter().zip(&self.bwd) {
@@ -127,6 +152,13 @@ impl StackedGru {
             out = Some((of, ob));
         }
         out.expect("at least one layer")
+    }
+
+    /// Uses libtorch's native GRU for sequences when the tensors live on libtorch (the default), or
+    /// Burn's op-by-op loop ([`gru_sequence`]) when `false`; both compute the same function.
+    pub fn with_native(mut self, native: bool) -> Self {
+        self.native = native;
+        self
     }
 }
 
@@ -149,6 +181,81 @@ mod tests {
             let got = gru_sequence(&g, x, init);
             let diff = (want - got).abs().max().into_scalar::<f32>();
             assert!(diff < 1e-5, "max |Δ| = {diff}");
+        }
+    }
+
+    /// Sum of squares of every parameter gradient, and the input gradient, after backpropagating
+    /// a fixed random projection of the outputs.
+    fn outputs_and_grads(gru: &StackedGru, x: Tensor<3>, h0: Option<Vec<Tensor<2>>>, w: &Tensor<3>) -> Vec<Tensor<1>> {
+        let x = x.require_grad();
+        let (out, finals) = if gru.bwd.is_empty() {
+            gru.forward(x.clone(), h0.as_deref())
+        } else {
+            let (f, b) = gru.forward_bidirectional(x.clone());
+            (Tensor::cat(vec![f, b], 2), vec![])
+        };
+        let mut loss = (out.clone() * w.clone()).sum();
+        for f in &finals {
+            loss = loss + f.clone().powi_scalar(2).sum();
+        }
+        let grads = loss.backward();
+        let mut got = vec![out.reshape([-1]), x.grad(&grads).expect("input gradient").reshape([-1])];
+        for g in gru.fwd.iter().chain(&gru.bwd) {
+            for c in [&g.update_gate, &g.reset_gate, &g.new_gate] {
+                for lin in [&c.input_transform, &c.hidden_transform] {
+                    got.push(lin.weight.val().grad(&grads).expect("weight gradient").reshape([-1]));
+                    got.push(lin.bias.as_ref().unwrap().val().grad(&grads).expect("bias gradient"));
+                }
+            }
+        }
+        if let Some(h0) = h0 {
+            for h in h0 {
+                got.push(h.grad(&grads).expect("h0 gradient").reshape([-1]));
+            }
+        }
+        got
+    }
+
+    #[test]
+    fn native_gru_equals_the_op_by_op_loop_with_gradients() {
+        let device = DeviceSpec::Cpu.autodiff();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for bidirectional in [true, false] {
+            let gru = StackedGru::new(5, 6, 3, bidirectional, &device);
+            let x = gaussian_like([2, 4, 5], &device, &mut r);
+            let h0: Option<Vec<Tensor<2>>> = (!bidirectional)
+                .then(|| (0..3).map(|_| gaussian_like([2, 6], &device, &mut r).require_grad()).collect());
+            let dirs = if bidirectional { 2 } else { 1 };
+            let w = gaussian_like([2, 4, dirs * 6], &device, &mut r);
+            let grus: Vec<&Gru> = if bidirectional {
+                gru.fwd.iter().zip(&gru.bwd).flat_map(|(f, b)| [f, b]).collect()
+            } else {
+                gru.fwd.iter().collect()
+            };
+            let native_path = torch_gru::stacked_gru(&grus, bidirectional, x.clone(), None);
+            assert!(native_path.is_some(), "autodiff libtorch takes the native path");
+            let native = outputs_and_grads(&gru.clone().with_native(true), x.clone(), h0.clone(), &w);
+            let looped = outputs_and_grads(&gru.with_native(false), x, h0, &w);
+            assert_eq!(native.len(), looped.len());
+            for (i, (a, b)) in native.into_iter().zip(looped).enumerate() {
+                let diff = (a - b).abs().max().into_scalar::<f32>();
+                assert!(diff < 1e-5, "bidirectional {bidirectional}: tensor {i} differs by {diff}");
+            }
+        }
+        // Inference (no autodiff): the plain at::gru call.
+        let device = DeviceSpec::Cpu.device();
+        let gru = StackedGru::new(5, 6, 2, false, &device);
+        let x = gaussian_like([3, 7, 5], &device, &mut r);
+        let grus: Vec<&Gru> = gru.fwd.iter().collect();
+        assert!(
+            torch_gru::stacked_gru(&grus, false, x.clone(), None).is_some(),
+            "plain libtorch takes the native path"
+        );
+        let (a, fa) = gru.clone().with_native(true).forward(x.clone(), None);
+        let (b, fb) = gru.with_native(false).forward(x, None);
+        assert!((a - b).abs().max().into_scalar::<f32>() < 1e-5);
+        for (a, b) in fa.into_iter().zip(fb) {
+            assert!((a - b).abs().max().into_scalar::<f32>() < 1e-5);
         }
     }
 }

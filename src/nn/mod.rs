@@ -10,6 +10,7 @@
 //! - [`unet`], [`diffusion`], [`planner`]: the latent diffusion milestone planner.
 //! - [`dtamp`]: the unified DTAMP loss and the encode / plan / act API.
 //! - [`gru`], [`dml`], [`lmp`]: the Play-LMP skill model.
+//! - [`torch_gru`]: libtorch's native GRU as one Burn autodiff op (speed).
 //! - [`trainer`], [`grads`], [`rng`], [`device`], [`bench`]: plumbing.
 //!
 //! # Set-up
@@ -46,8 +47,10 @@
 //!
 //! # Deviations from the reference
 //! - The encoders' unused stochastic variant (`kl_coeff > 0`) is not ported.
-//! - The GRU sequence loop is our own ([`gru::gru_sequence`]) on the parameters of Burn's `Gru`
-//!   (same equations; a unit test checks equality with `Gru::forward`).
+//! - GRU sequences run through libtorch's native `at::gru` as one custom Burn autodiff node
+//!   ([`torch_gru`]; its backward is libtorch's autograd), single steps through our own loop
+//!   ([`gru::gru_sequence`]) on the parameters of Burn's `Gru`; unit tests check the loop against
+//!   `Gru::forward` and the native path against the loop, gradients included.
 //! - GRU weights start U(±1/√h) as in PyTorch; linear and conv layers use Burn's default
 //!   Kaiming-uniform with bound 1/√fan_in, PyTorch's default distribution (not its draws).
 //! - Perceptions are evaluated once per frame and shared by the losses (the code runs them twice on
@@ -78,6 +81,7 @@ pub mod mlp;
 pub mod perception;
 pub mod planner;
 pub mod rng;
+pub mod torch_gru;
 pub mod trainer;
 pub mod unet;
 
