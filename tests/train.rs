@@ -201,6 +201,17 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
             .to_string()
     };
     assert_eq!(planner_tail(&run.join("metrics.jsonl")), planner_tail(&s2.run_dir.join("metrics.jsonl")));
+    // Starting afresh (no --resume) in that trained run's folder is refused and touches nothing.
+    let before = std::fs::read(s2.run_dir.join("metrics.jsonl")).unwrap();
+    let mut other = cfg2.clone();
+    other.train.method = dtamp::config::Method::DtampNoLmp;
+    let err = calvin_train(&other, &opts(&root2, Some(4), false)).unwrap_err().to_string();
+    assert!(
+        err.contains("already holds a trained run") && err.contains("--resume") && err.contains("planner"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(s2.run_dir.join("metrics.jsonl")).unwrap(), before, "metrics untouched");
+    assert!(s2.run_dir.join(format!("checkpoints/planner/step_{planner_steps:08}/model.bpk")).exists());
     let _ = std::fs::remove_dir_all(&root);
     let _ = std::fs::remove_dir_all(&root2);
 }

@@ -1,6 +1,8 @@
 //! `dtamp bench nn`: wall-clock cost of DTAMP and LMP updates, planning (DDPM-N vs DDIM-k) and one
 //! control step (encode + actor + skill-decoder step), on synthetic inputs, printed as Markdown
-//! next to the authors' PyTorch numbers on the same 2-core CPU (from the issue).
+//! next to the authors' PyTorch numbers on the same 2-core CPU (from the issue) and, with
+//! `--torch`, next to our PyTorch re-implementations (`tools/bench/*.py`) run here at the same
+//! configuration, whose parameter counts are checked against ours.
 
 use crate::nn::config::{NnConfig, ObsMode, SamplerKind};
 use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads};
@@ -21,13 +23,17 @@ pub struct NnBenchArgs {
     /// Device: cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
-    /// Reduced config (default: the embedded configs/nn/cpu.toml).
+    /// Our CPU config (default: the embedded configs/nn/cpu.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The authors' reduced config, compared with their numbers (default: the embedded
+    /// configs/nn/reduced.toml).
+    #[arg(long)]
+    pub reduced_config: Option<PathBuf>,
     /// Paper-size config (default: the embedded configs/nn/paper.toml).
     #[arg(long)]
     pub paper_config: Option<PathBuf>,
-    /// Timed updates at the reduced config (after one untimed warm-up).
+    /// Timed updates at the CPU and reduced configs (after one untimed warm-up).
     #[arg(long, default_value_t = 5)]
     pub updates: usize,
     /// Timed updates at paper size.
@@ -45,6 +51,13 @@ pub struct NnBenchArgs {
     /// Skip the (slow) paper-size rows.
     #[arg(long)]
     pub skip_paper: bool,
+    /// Also time the PyTorch re-implementations of the LMP update and of DDPM planning
+    /// (tools/bench/*.py, with `--python`) at the reduced and paper configs.
+    #[arg(long)]
+    pub torch: bool,
+    /// The Python with PyTorch for `--torch` (tools/setup_torch.sh installs one here).
+    #[arg(long, default_value = ".native/venv/bin/python")]
+    pub python: PathBuf,
 }
 
 /// One measured row.
@@ -56,6 +69,8 @@ pub struct BenchRow {
     pub ours_ms: f64,
     /// The authors' PyTorch number on this CPU, when the issue lists one.
     pub authors_ms: Option<f64>,
+    /// Our PyTorch re-implementation of the same work at the same config, run here (`--torch`).
+    pub torch_ms: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -117,7 +132,7 @@ fn bench_config(
     let mut rows = vec![];
     let mut row = |what: String, ours_ms: f64, authors_ms: Option<f64>| {
         eprintln!("[bench nn] {label}: {what}: {ours_ms:.1} ms");
-        rows.push(BenchRow { what, config: label.to_string(), ours_ms, authors_ms });
+        rows.push(BenchRow { what, config: label.to_string(), ours_ms, authors_ms, torch_ms: None });
     };
     let mut r = ChaCha8Rng::seed_from_u64(0);
     let train = spec.autodiff();
@@ -131,6 +146,7 @@ fn bench_config(
     drop(trainer);
 
     let batch = lmp_batch(cfg, &train, &mut r);
+    let lmp_params = Lmp::new(cfg, &train).num_params();
     let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps);
     let ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
     let l = &cfg.lmp;
@@ -178,7 +194,84 @@ fn bench_config(
         Ok(())
     })?;
     row("control step (encode + actor + skill-decoder step)".into(), ms, authors[3]);
+    if args.torch {
+        let l = &cfg.lmp;
+        let threads = cpu_threads().to_string();
+        let (ms, n) = run_torch(
+            args,
+            "torch_lmp_update.py",
+            &[
+                ("--layers", l.recognition_layers.to_string()),
+                ("--hidden", l.recognition_hidden.to_string()),
+                ("--dec-hidden", l.decoder_hidden.to_string()),
+                ("--batch", l.batch_size.to_string()),
+                ("--window", l.window.to_string()),
+                ("--image", cfg.image_size.to_string()),
+                ("--threads", threads.clone()),
+                ("--updates", updates.to_string()),
+            ],
+        )?;
+        check_params("LMP", n, lmp_params)?;
+        rows[1].torch_ms = Some(ms);
+        let mults: Vec<String> = cfg.unet.dim_mults.iter().map(|m| m.to_string()).collect();
+        let (ms, n) = run_torch(
+            args,
+            "torch_ddpm_plan.py",
+            &[
+                ("--dim", cfg.unet.dim.to_string()),
+                ("--mults", mults.join(",")),
+                ("--goal-dim", cfg.goal_dim.to_string()),
+                ("--horizon", cfg.diffusion.horizon.to_string()),
+                ("--steps", cfg.diffusion.steps.to_string()),
+                ("--threads", threads),
+                ("--plans", "1".into()),
+            ],
+        )?;
+        if !cfg.unet.delta_condition {
+            check_params("U-Net", n, dtamp.planner.unet.num_params())?;
+        }
+        rows[2].torch_ms = Some(ms);
+    }
     Ok(rows)
+}
+
+/// Runs `tools/bench/<script>` and reads its "…: X ms (… N parameters …)" line.
+fn run_torch(args: &NnBenchArgs, script: &str, flags: &[(&str, String)]) -> Result<(f64, usize)> {
+    let path = PathBuf::from("tools/bench").join(script);
+    let mut cmd = std::process::Command::new(&args.python);
+    cmd.arg(&path).env("OMP_WAIT_POLICY", "PASSIVE");
+    for (k, v) in flags {
+        cmd.arg(k).arg(v);
+    }
+    let out = cmd.output().with_context(|| {
+        format!(
+            "running {} {} (install PyTorch with tools/setup_torch.sh, or pass --python)",
+            args.python.display(),
+            path.display()
+        )
+    })?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        anyhow::bail!("{} failed ({}): {}", path.display(), out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    let line = stdout.lines().last().unwrap_or_default();
+    eprintln!("[bench nn] {line}");
+    let number_before = |tag: &str| -> Option<f64> {
+        let end = line.find(tag)?;
+        line[..end].trim_end().rsplit([' ', '(', ':']).next()?.parse().ok()
+    };
+    match (number_before(" ms"), number_before(" parameters")) {
+        (Some(ms), Some(n)) => Ok((ms, n as usize)),
+        _ => anyhow::bail!("{}: no \"X ms … N parameters\" in its output `{line}`", path.display()),
+    }
+}
+
+/// The PyTorch re-implementation must be the same network: equal parameter counts.
+fn check_params(what: &str, torch: usize, ours: usize) -> Result<()> {
+    if torch != ours {
+        anyhow::bail!("{what}: the PyTorch re-implementation has {torch} parameters, ours {ours}: not the same config");
+    }
+    Ok(())
 }
 
 /// Runs the benchmark; see [`NnBenchArgs`].
@@ -187,23 +280,23 @@ pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
     if let Some(n) = args.threads {
         set_cpu_threads(n);
     }
-    let cpu_cfg = match &args.config {
-        Some(p) => NnConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
-        None => NnConfig::cpu(),
+    let load = |p: &Option<PathBuf>, default: fn() -> NnConfig| match p {
+        Some(p) => NnConfig::load(p).with_context(|| format!("loading {}", p.display())),
+        None => Ok(default()),
     };
-    let mut rows = bench_config(
-        &cpu_cfg,
-        "cpu.toml",
+    let cpu_cfg = load(&args.config, NnConfig::cpu)?;
+    let cpu_args = NnBenchArgs { torch: false, ..args.clone() };
+    let mut rows = bench_config(&cpu_cfg, "cpu.toml", &spec, args.updates, &cpu_args, [None; 4])?;
+    rows.extend(bench_config(
+        &load(&args.reduced_config, NnConfig::reduced)?,
+        "reduced.toml",
         &spec,
         args.updates,
         args,
         [Some(1180.0), Some(270.0), Some(1800.0), Some(4.3)],
-    )?;
+    )?);
     if !args.skip_paper {
-        let paper_cfg = match &args.paper_config {
-            Some(p) => NnConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
-            None => NnConfig::paper(),
-        };
+        let paper_cfg = load(&args.paper_config, NnConfig::paper)?;
         rows.extend(bench_config(
             &paper_cfg,
             "paper.toml",
@@ -223,13 +316,21 @@ pub fn markdown(report: &BenchReport) -> String {
         "Neural-module timings, device `{}`, {} libtorch thread(s), OMP_WAIT_POLICY {}; mean wall-clock ms per call.\n\n",
         report.device, report.threads, report.omp_wait_policy
     );
-    s.push_str("| config | measurement | ours (ms) | authors' PyTorch (ms) | speed-up |\n|---|---|---:|---:|---:|\n");
+    s.push_str(
+        "| config | measurement | ours (ms) | PyTorch here, same config (ms) | speed-up | authors' PyTorch (ms) | speed-up |\n\
+         |---|---|---:|---:|---:|---:|---:|\n",
+    );
+    let cell = |theirs: Option<f64>, ours: f64| match theirs {
+        Some(t) => (format!("{t:.1}"), format!("{:.2}×", t / ours)),
+        None => ("–".into(), "–".into()),
+    };
     for r in &report.rows {
-        let (authors, speedup) = match r.authors_ms {
-            Some(a) => (format!("{a:.1}"), format!("{:.1}×", a / r.ours_ms)),
-            None => ("–".into(), "–".into()),
-        };
-        s.push_str(&format!("| {} | {} | {:.1} | {authors} | {speedup} |\n", r.config, r.what, r.ours_ms));
+        let (torch, torch_x) = cell(r.torch_ms, r.ours_ms);
+        let (authors, authors_x) = cell(r.authors_ms, r.ours_ms);
+        s.push_str(&format!(
+            "| {} | {} | {:.1} | {torch} | {torch_x} | {authors} | {authors_x} |\n",
+            r.config, r.what, r.ours_ms
+        ));
     }
     s
 }

@@ -11,8 +11,10 @@ use std::path::Path;
 
 /// The paper/code numbers (128 px, N = 300, batch 32 × 16, …).
 pub const PAPER_TOML: &str = include_str!("../../configs/nn/paper.toml");
-/// A smaller CPU default (64 px, U-Net dim 32 mults 1-2-4, hidden 256, batch 8 × 16).
+/// A smaller CPU default (64 px, U-Net dim 64 mults 1-2-4, hidden 256, batch 8 × 16).
 pub const CPU_TOML: &str = include_str!("../../configs/nn/cpu.toml");
+/// The authors' reduced benchmark configuration (`dtamp bench nn`).
+pub const REDUCED_TOML: &str = include_str!("../../configs/nn/reduced.toml");
 /// The CPU sizes on state observations (the paper's D4RL-style variant).
 pub const STATE_TOML: &str = include_str!("../../configs/nn/state.toml");
 /// A tiny configuration for tests (runs in seconds).
@@ -337,6 +339,11 @@ impl NnConfig {
 
     pub fn cpu() -> NnConfig {
         NnConfig::from_toml_str(CPU_TOML, "<embedded configs/nn/cpu.toml>").expect("embedded cpu.toml is valid")
+    }
+
+    pub fn reduced() -> NnConfig {
+        NnConfig::from_toml_str(REDUCED_TOML, "<embedded configs/nn/reduced.toml>")
+            .expect("embedded reduced.toml is valid")
     }
 
     pub fn state() -> NnConfig {

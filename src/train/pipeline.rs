@@ -140,6 +140,9 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let method = t.method;
     let nn = method.networks(&nn_config(cfg)?);
     let run_dir = opts.out.join(&t.run);
+    if !opts.resume {
+        refuse_trained_run(&run_dir)?;
+    }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let mut seconds = [0.0; 6];
 
@@ -288,6 +291,28 @@ pub fn calvin_train_seeds(cfg: &Config, opts: &TrainOpts, n: usize) -> Result<(V
     let methods = crate::eval::compare::compare(&evaluated)?;
     crate::eval::compare::write(&methods, &out)?;
     Ok((runs, Some(out)))
+}
+
+/// A fresh (non-`--resume`) run must not start over in a folder that holds checkpoints: its first
+/// update would overwrite that run's config and metrics and discard its planner checkpoints.
+fn refuse_trained_run(run_dir: &Path) -> Result<()> {
+    let stages = run_dir.join("checkpoints");
+    let Ok(entries) = std::fs::read_dir(&stages) else { return Ok(()) };
+    let mut trained: Vec<String> = entries
+        .flatten()
+        .filter(|e| std::fs::read_dir(e.path()).map(|mut d| d.next().is_some()).unwrap_or(false))
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    if trained.is_empty() {
+        return Ok(());
+    }
+    trained.sort();
+    bail!(
+        "{} already holds a trained run (checkpoints of {}): pass --resume to continue it, or choose another \
+         --run name (or delete the folder) to train from scratch",
+        run_dir.display(),
+        trained.join(", ")
+    )
 }
 
 fn resume_point<T>(dir: &Path, resume: bool, load: impl FnOnce(&Path) -> Result<T>) -> Result<Option<(usize, T)>> {
