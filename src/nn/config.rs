@@ -562,6 +562,19 @@ mod tests {
     }
 
     #[test]
+    fn reduced_is_cpu_at_the_authors_benchmark_sizes() {
+        let (cpu, reduced) = (NnConfig::cpu(), NnConfig::reduced());
+        assert_eq!((reduced.lmp.recognition_layers, reduced.unet.dim, reduced.unet.delta_condition), (4, 32, false));
+        assert_eq!(reduced.diffusion.prediction, Prediction::Epsilon);
+        let mut back = reduced.clone();
+        back.lmp.recognition_layers = cpu.lmp.recognition_layers;
+        back.unet.dim = cpu.unet.dim;
+        back.unet.delta_condition = cpu.unet.delta_condition;
+        back.diffusion.prediction = cpu.diffusion.prediction;
+        assert_eq!(back, cpu, "otherwise reduced.toml equals cpu.toml");
+    }
+
+    #[test]
     fn unknown_key_is_named() {
         let text = CPU_TOML.replace("n_critics = 4", "n_critics = 4\nn_critix = 5");
         let err = NnConfig::from_toml_str(&text, "c.toml").unwrap_err().to_string();
