@@ -256,14 +256,17 @@ fn run_torch(args: &NnBenchArgs, script: &str, flags: &[(&str, String)]) -> Resu
     }
     let line = stdout.lines().last().unwrap_or_default();
     eprintln!("[bench nn] {line}");
+    parse_torch_line(line)
+        .with_context(|| format!("{}: no \"X ms … N parameters\" in its output `{line}`", path.display()))
+}
+
+/// (ms, parameters) from a script's "…: X ms (… N parameters …)" line.
+fn parse_torch_line(line: &str) -> Option<(f64, usize)> {
     let number_before = |tag: &str| -> Option<f64> {
         let end = line.find(tag)?;
         line[..end].trim_end().rsplit([' ', '(', ':']).next()?.parse().ok()
     };
-    match (number_before(" ms"), number_before(" parameters")) {
-        (Some(ms), Some(n)) => Ok((ms, n as usize)),
-        _ => anyhow::bail!("{}: no \"X ms … N parameters\" in its output `{line}`", path.display()),
-    }
+    Some((number_before(" ms")?, number_before(" parameters")? as usize))
 }
 
 /// The PyTorch re-implementation must be the same network: equal parameter counts.
@@ -333,4 +336,19 @@ pub fn markdown(report: &BenchReport) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_pytorch_scripts_lines() {
+        let lmp = "PyTorch 2.9.0+cu128 LMP update: 464.5 ms (recognition 4 layers × 256, decoder 256, batch 16×16, \
+                   64 px, 2 threads, 5484885 parameters)";
+        assert_eq!(parse_torch_line(lmp), Some((464.5, 5_484_885)));
+        let ddpm = "PyTorch 2.9.0+cu128 DDPM-300 plan: 2553.5 ms (U-Net dim 32, 1010624 parameters, 2 threads)";
+        assert_eq!(parse_torch_line(ddpm), Some((2553.5, 1_010_624)));
+        assert_eq!(parse_torch_line("Traceback (most recent call last):"), None);
+    }
 }
