@@ -212,7 +212,7 @@ fn bench_config(
             ],
         )?;
         check_params("LMP", n, lmp_params)?;
-        rows[1].torch_ms = Some(ms);
+        set_torch(&mut rows, "LMP update", ms);
         let mults: Vec<String> = cfg.unet.dim_mults.iter().map(|m| m.to_string()).collect();
         let (ms, n) = run_torch(
             args,
@@ -230,9 +230,16 @@ fn bench_config(
         if !cfg.unet.delta_condition {
             check_params("U-Net", n, dtamp.planner.unet.num_params())?;
         }
-        rows[2].torch_ms = Some(ms);
+        set_torch(&mut rows, "plan DDPM", ms);
     }
     Ok(rows)
+}
+
+/// Puts a PyTorch time beside our row whose measurement starts with `what`.
+fn set_torch(rows: &mut [BenchRow], what: &str, ms: f64) {
+    if let Some(r) = rows.iter_mut().find(|r| r.what.starts_with(what)) {
+        r.torch_ms = Some(ms);
+    }
 }
 
 /// Runs `tools/bench/<script>` and reads its "…: X ms (… N parameters …)" line.

@@ -116,8 +116,7 @@ impl StackedGru {
         // One control step (T = 1) is cheaper op by op than re-laying out the weights for at::gru.
         if self.native && x.dims()[1] > 1 {
             let h0 = state.map(|s| Tensor::stack(s.to_vec(), 0));
-            let grus: Vec<&Gru> = self.fwd.iter().collect();
-            if let Some((out, hn)) = torch_gru::stacked_gru(&grus, false, x.clone(), h0) {
+            if let Some((out, hn)) = torch_gru::stacked_gru(&self.layer_order(), false, x.clone(), h0) {
                 let finals = (0..self.fwd.len()).map(|l| hn.clone().narrow(0, l, 1).squeeze_dim(0)).collect();
                 return (out, finals);
             }
@@ -136,12 +135,11 @@ impl StackedGru {
     /// in the original time order.
     pub fn forward_bidirectional(&self, x: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
         assert_eq!(self.bwd.len(), self.fwd.len(), "StackedGru::forward_bidirectional on a unidirectional GRU");
-        if self.native {
-            let grus: Vec<&Gru> = self.fwd.iter().zip(&self.bwd).flat_map(|(f, b)| [f, b]).collect();
-            if let Some((out, _)) = torch_gru::stacked_gru(&grus, true, x.clone(), None) {
-                let h = self.hidden;
-                return (out.clone().narrow(2, 0, h), out.narrow(2, h, h));
-            }
+        if self.native
+            && let Some((out, _)) = torch_gru::stacked_gru(&self.layer_order(), true, x.clone(), None)
+        {
+            let h = self.hidden;
+            return (out.clone().narrow(2, 0, h), out.narrow(2, h, h));
         }
         let mut h = x;
         let mut out = None;
@@ -152,6 +150,16 @@ impl StackedGru {
             out = Some((of, ob));
         }
         out.expect("at least one layer")
+    }
+
+    /// The single-layer GRUs in PyTorch's order: layer by layer, the forward before the backward
+    /// direction.
+    fn layer_order(&self) -> Vec<&Gru> {
+        if self.bwd.is_empty() {
+            self.fwd.iter().collect()
+        } else {
+            self.fwd.iter().zip(&self.bwd).flat_map(|(f, b)| [f, b]).collect()
+        }
     }
 
     /// Uses libtorch's native GRU for sequences when the tensors live on libtorch (the default), or
@@ -184,8 +192,8 @@ mod tests {
         }
     }
 
-    /// Sum of squares of every parameter gradient, and the input gradient, after backpropagating
-    /// a fixed random projection of the outputs.
+    /// The outputs, then the gradients of the input, of every weight and bias and of h_0, after
+    /// backpropagating a fixed random projection of the outputs (plus ‖h_n‖² when unidirectional).
     fn outputs_and_grads(gru: &StackedGru, x: Tensor<3>, h0: Option<Vec<Tensor<2>>>, w: &Tensor<3>) -> Vec<Tensor<1>> {
         let x = x.require_grad();
         let (out, finals) = if gru.bwd.is_empty() {
@@ -227,12 +235,7 @@ mod tests {
                 .then(|| (0..3).map(|_| gaussian_like([2, 6], &device, &mut r).require_grad()).collect());
             let dirs = if bidirectional { 2 } else { 1 };
             let w = gaussian_like([2, 4, dirs * 6], &device, &mut r);
-            let grus: Vec<&Gru> = if bidirectional {
-                gru.fwd.iter().zip(&gru.bwd).flat_map(|(f, b)| [f, b]).collect()
-            } else {
-                gru.fwd.iter().collect()
-            };
-            let native_path = torch_gru::stacked_gru(&grus, bidirectional, x.clone(), None);
+            let native_path = torch_gru::stacked_gru(&gru.layer_order(), bidirectional, x.clone(), None);
             assert!(native_path.is_some(), "autodiff libtorch takes the native path");
             let native = outputs_and_grads(&gru.clone().with_native(true), x.clone(), h0.clone(), &w);
             let looped = outputs_and_grads(&gru.with_native(false), x, h0, &w);
