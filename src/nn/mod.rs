@@ -11,6 +11,7 @@
 //! - [`dtamp`]: the unified DTAMP loss and the encode / plan / act API.
 //! - [`gru`], [`dml`], [`lmp`]: the Play-LMP skill model.
 //! - [`torch_gru`]: libtorch's native GRU as one Burn autodiff op (speed).
+//! - [`adam`]: Adam in one pass over memory per parameter (speed; equals Burn's Adam).
 //! - [`trainer`], [`grads`], [`rng`], [`device`], [`bench`]: plumbing.
 //!
 //! # Set-up
@@ -65,6 +66,7 @@
 //!   β_{N−1} = 0.999 multiplies ε̂ errors by 1/√α_{N−1} ≈ 32 in the first reverse step.
 
 pub mod actor;
+pub mod adam;
 pub mod bench;
 pub mod config;
 pub mod critic;

@@ -1,7 +1,8 @@
-//! One Adam over all parameters of a module (PyTorch defaults: β = (0.9, 0.999), no weight decay,
+//! One Adam over all parameters of a module ([`FusedAdam`]: PyTorch defaults β = (0.9, 0.999), no weight decay,
 //! ε from the config), with optional global gradient-norm clipping and a finiteness check that
 //! names the offending loss term before any weight is touched.
 
+use crate::nn::adam::FusedAdam;
 use crate::nn::grads::{clip_global_norm, take_grads};
 use anyhow::{Result, bail};
 use burn::module::Module;
@@ -21,8 +22,15 @@ pub struct Trainer<M: Module> {
 impl<M: Module> Trainer<M> {
     /// `grad_clip` = 0 disables clipping.
     pub fn new(model: M, lr: f64, adam_eps: f64, grad_clip: f64) -> Self {
-        let optim = AdamConfig::new().with_epsilon(adam_eps as f32).init();
+        let optim = ModuleOptimizer::from(FusedAdam::new(adam_eps as f32));
         Trainer { model, optim, lr, grad_clip, updates: 0 }
+    }
+
+    /// Burn's own Adam in place of [`FusedAdam`] (the same update up to float rounding; `bench nn`
+    /// times both).
+    pub fn with_burn_adam(mut self, adam_eps: f64) -> Self {
+        self.optim = AdamConfig::new().with_epsilon(adam_eps as f32).init();
+        self
     }
 
     /// Backpropagates `loss`, clips, and takes one Adam step. Returns the gradient norm when
