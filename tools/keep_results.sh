@@ -2,7 +2,8 @@
 # Copies the small, reproducible outputs of finished runs into assets/results/<run>/ so that they
 # survive the machine: every evaluation report (report.json holds the per-rollout records that
 # `dtamp compare` needs, report.md the summary), the run's config.toml, nn.toml, timing.json and
-# metrics.jsonl, and a provenance line (commit, date, host). Checkpoints and data stay behind.
+# metrics.jsonl, and a provenance line (the code's commit: $DTAMP_COMMIT when the run's binary was
+# built from another commit than HEAD; date; host). Checkpoints and data stay behind.
 #   tools/keep_results.sh runs/default-gcbc-s0 runs/default-gcbc-s1 …
 # Afterwards `dtamp compare assets/results/<run>/eval …` rebuilds any table from the kept records.
 set -euo pipefail
@@ -24,7 +25,8 @@ for run in "$@"; do
     [ -f "$(dirname "$report")/report.md" ] && cp "$(dirname "$report")/report.md" "$sub/report.md"
     n=$((n + 1))
   done
-  printf 'commit %s, kept %s on %s\n' "$(git -C "$root" rev-parse --short HEAD)" "$(date -u +%FT%TZ)" \
+  printf 'code at commit %s, kept %s on %s\n' "${DTAMP_COMMIT:-$(git -C "$root" rev-parse --short HEAD)}" \
+    "$(date -u +%FT%TZ)" \
     "$(hostname)" >"$dest/provenance.txt"
   echo "$run -> $dest ($n evaluation reports)"
 done
