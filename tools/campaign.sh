@@ -4,6 +4,7 @@
 # assets/results/ (tools/keep_results.sh), so that sessions on fresh machines can share the work:
 #   tools/campaign.sh            # run what is missing, in the order below, keeping each result
 #   tools/campaign.sh --list     # say what is kept and what is missing
+#   tools/campaign.sh RUN…       # only these runs of the plan (e.g. default-gcbc-p0.3)
 # Each training run takes its stage times from the CPU default (GCBC ≈ 15 min with its evaluation,
 # DTAMP−LMP ≈ 65 min, DTAMP and its ablations ≈ 2 h each); the dataset is collected first when missing (≈ 6 min).
 set -euo pipefail
@@ -20,6 +21,9 @@ for s in 0 1 2; do
 done
 for s in 0 1 2; do plan+=("default-s$s|--run default-s$s --seed $s|dtamp_replan dtamp_no_planner play_lmp"); done
 # Robustness: `--random-action-prob p` collects calvin_data/default-p<p> and trains runs/default-p<p>.
+for p in 0.3 0.5; do
+  plan+=("default-gcbc-p$p|--method gcbc --run default-gcbc --random-action-prob $p --seed 0|replay")
+done
 for p in 0.3 0.5; do plan+=("default-p$p|--run default --random-action-prob $p --seed 0|dtamp_replan replay"); done
 # The paper's Table 6 ablations.
 for m in dtamp_no_recon dtamp_no_gcil; do
@@ -37,8 +41,13 @@ if [ "${1:-}" = "--list" ]; then
 fi
 
 [ -x "$bin" ] || { echo "$bin: not built (cargo build --release)" >&2; exit 1; }
+only=" $* "
+for want in "$@"; do
+  printf '%s\n' "${plan[@]}" | grep -q "^$want|" || { echo "$want: not a run of the plan (--list)" >&2; exit 2; }
+done
 for entry in "${plan[@]}"; do
   IFS='|' read -r run args agents <<<"$entry"
+  [ $# -gt 0 ] && [[ "$only" != *" $run "* ]] && continue
   kept "$run" && continue
   seed="$(sed -n 's/.*--seed \([0-9]*\).*/\1/p' <<<"$args")"
   resume=()
