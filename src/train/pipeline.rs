@@ -238,6 +238,9 @@ pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let eval = if t.evaluate {
         let eo = crate::eval::EvalOpts {
             dataset: Some(data_dir.clone()),
+            // Always `<run>/eval`, also for a run trained with random actions (whose own evaluation
+            // would otherwise be named `eval-p<prob>`): `compare`, `--seeds` and the summary find it there.
+            out: Some(run_dir.join("eval")),
             show_progress: opts.show_progress,
             ..crate::eval::EvalOpts::new(run_dir.clone(), opts.seed, opts.device.clone())
         };
