@@ -49,12 +49,7 @@ impl FusedAdam {
     ) -> Option<(Tensor<D>, AdamState<D>)> {
         let p = tensor.clone().try_into_primitive::<LibTorch>().ok()?;
         let g = grad.clone().try_into_primitive::<LibTorch>().ok()?;
-        let fits = |t: &tch::Tensor| {
-            t.device() == tch::Device::Cpu
-                && t.kind() == tch::Kind::Float
-                && t.is_contiguous()
-                && t.numel() == p.tensor.numel()
-        };
+        let fits = |t: &tch::Tensor| cpu_f32(t) && t.numel() == p.tensor.numel();
         if !fits(&p.tensor) || !fits(&g.tensor) {
             return None;
         }
@@ -156,11 +151,14 @@ impl Optimizer for FusedAdam {
     }
 }
 
+/// A contiguous f32 CPU tensor: what the fused loop reads as a plain slice.
+fn cpu_f32(t: &tch::Tensor) -> bool {
+    t.device() == tch::Device::Cpu && t.kind() == tch::Kind::Float && t.is_contiguous()
+}
+
 /// Whether the fused loop takes a tensor like `t` (a contiguous f32 libtorch CPU tensor).
 pub fn fused_applies<const D: usize>(t: &Tensor<D>) -> bool {
-    t.clone().try_into_primitive::<LibTorch>().is_ok_and(|p| {
-        p.tensor.device() == tch::Device::Cpu && p.tensor.kind() == tch::Kind::Float && p.tensor.is_contiguous()
-    })
+    t.clone().try_into_primitive::<LibTorch>().is_ok_and(|p| cpu_f32(&p.tensor))
 }
 
 #[cfg(test)]
