@@ -209,6 +209,11 @@ pub struct EvalConfig {
     pub batch: usize,
     /// Simulator worker threads.
     pub workers: usize,
+    /// libtorch intra-op threads for the agent's network calls during rollouts (0 = libtorch's
+    /// own choice, the machine's cores). One thread by default: a lockstep batch's calls are
+    /// small, and on two threads OpenMP's wake-ups cost more than the second core gives.
+    #[serde(default = "one_thread")]
+    pub torch_threads: usize,
     /// Rollouts written as animated GIFs into eval/.
     pub gif_rollouts: usize,
     /// Ablations of the planner at evaluation; absent = the networks' `[planner]` values.
@@ -221,6 +226,10 @@ pub struct EvalConfig {
     /// Δ_target / Δ_max of the guidance (paper Table 4: 0.1 and 1.0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delta_target: Option<f64>,
+}
+
+fn one_thread() -> usize {
+    1
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
@@ -265,6 +274,11 @@ pub struct TrainConfig {
     pub prefetch: usize,
     /// Windows per forward pass when labelling skills.
     pub label_batch: usize,
+    /// libtorch intra-op threads while training (0 = libtorch's own choice, the machine's cores).
+    /// The CPU default uses 1: on 2 cores the data-prefetch thread takes the other core, and the
+    /// updates' many small ops run faster without OpenMP wake-ups (`bench nn --threads`).
+    #[serde(default)]
+    pub torch_threads: usize,
     /// Evaluate the finished run with `[eval]` (a failure there is reported; the run is kept).
     #[serde(default = "yes")]
     pub evaluate: bool,

@@ -16,6 +16,7 @@ use crate::config::Config;
 use crate::data::resize::Resizer;
 use crate::data::sampler::STATE_DIM;
 use crate::data::store::{Dataset, Pair};
+use crate::nn::device::with_cpu_threads;
 use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 use crate::sim::noise::RandomActions;
 use crate::sim::pool::{EnvFactory, EnvPool, JobError};
@@ -142,8 +143,19 @@ struct Stepped {
     sim_s: f64,
 }
 
-/// Runs every spec with `agent`; records come back in spec order.
+/// Runs every spec with `agent` (its network calls on `eval.torch_threads` libtorch threads);
+/// records come back in spec order.
 pub fn run_rollouts(
+    cfg: &Config,
+    ds: &Dataset,
+    specs: &[RolloutSpec],
+    agent: &mut dyn Agent,
+    show_progress: bool,
+) -> Result<Vec<RolloutRecord>> {
+    with_cpu_threads(cfg.eval.torch_threads, || rollouts(cfg, ds, specs, agent, show_progress))
+}
+
+fn rollouts(
     cfg: &Config,
     ds: &Dataset,
     specs: &[RolloutSpec],

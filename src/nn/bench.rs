@@ -5,7 +5,7 @@
 //! configuration, whose parameter counts are checked against ours.
 
 use crate::nn::config::{NnConfig, ObsMode, SamplerKind};
-use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads};
+use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads, with_cpu_threads};
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
@@ -45,6 +45,9 @@ pub struct NnBenchArgs {
     /// Timed control steps.
     #[arg(long, default_value_t = 100)]
     pub control_steps: usize,
+    /// Rollouts per control step in the batched control-step rows (the CPU default's eval.batch).
+    #[arg(long, default_value_t = 16)]
+    pub control_batch: usize,
     /// libtorch CPU threads (default: libtorch's own choice).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -182,22 +185,27 @@ fn bench_config(
         row(format!("plan DDIM-{} with Δ guidance", opts.ddim_steps), ms, None);
     }
 
-    let frame = random_obs(cfg, 1, 1, &device, &mut r);
+    // One control step for a batch of rollouts (evaluation runs `eval.batch` in lockstep), on
+    // libtorch's current thread count and on one thread (the evaluation default, `eval.torch_threads`).
     let milestone = g0.clone();
-    let mut state = None;
-    let mut t = 0usize;
-    let ms = time_ms(args.control_steps, || {
-        let (_g, z) = dtamp.control(&frame, milestone.clone());
-        if t.is_multiple_of(cfg.lmp.window) {
-            state = None;
+    let threads = cpu_threads();
+    for batch in [1, args.control_batch] {
+        let frame = random_obs(cfg, batch, 1, &device, &mut r);
+        let milestone = milestone.clone().repeat_dim(0, batch);
+        let mut counts = vec![threads];
+        if threads > 1 {
+            counts.push(1);
         }
-        let (action, s) = lmp.decoder.step(&frame, z, state.as_ref());
-        state = Some(s);
-        t += 1;
-        drop(action.into_data());
-        Ok(())
-    })?;
-    row("control step (encode + actor + skill-decoder step)".into(), ms, authors[3]);
+        for n in counts {
+            let ms = with_cpu_threads(n, || {
+                time_control(&dtamp, &lmp, &frame, &milestone, cfg.lmp.window, args.control_steps)
+            })?;
+            let label = if batch == 1 { String::new() } else { format!(", batch {batch}") };
+            // The authors' number is for one rollout on the machine's threads.
+            let authors_ms = (batch == 1 && n == threads).then_some(authors[3]).flatten();
+            row(format!("control step (encode + actor + skill-decoder step{label}, {n} thread(s))"), ms, authors_ms);
+        }
+    }
     if args.torch {
         let l = &cfg.lmp;
         let threads = cpu_threads().to_string();
@@ -237,6 +245,31 @@ fn bench_config(
         set_torch(&mut rows, "plan DDPM", ms);
     }
     Ok(rows)
+}
+
+/// Mean ms of one control step (DTAMP encode + actor, then one skill-decoder GRU step, whose
+/// state restarts every `lmp.window` steps as in the agent) for the batch in `frame`.
+fn time_control(
+    dtamp: &Dtamp,
+    lmp: &Lmp,
+    frame: &Obs,
+    milestone: &Tensor<2>,
+    window: usize,
+    steps: usize,
+) -> Result<f64> {
+    let mut state = None;
+    let mut t = 0usize;
+    time_ms(steps, || {
+        let (_g, z) = dtamp.control(frame, milestone.clone());
+        if t.is_multiple_of(window) {
+            state = None;
+        }
+        let (action, s) = lmp.decoder.step(frame, z, state.as_ref());
+        state = Some(s);
+        t += 1;
+        drop(action.into_data());
+        Ok(())
+    })
 }
 
 /// Puts a PyTorch time beside our row whose measurement starts with `what`.

@@ -59,6 +59,20 @@ pub fn cpu_threads() -> usize {
     tch::get_num_threads().max(1) as usize
 }
 
+/// Runs `f` with libtorch on `n` intra-op CPU threads, then restores the previous count. Small
+/// inference calls (a control step: a few ms of tiny ops) run several times faster on one thread
+/// than on two, where OpenMP's wake-ups dominate; training keeps the machine's threads.
+pub fn with_cpu_threads<T>(n: usize, f: impl FnOnce() -> T) -> T {
+    let before = cpu_threads();
+    if n == 0 || n == before {
+        return f();
+    }
+    set_cpu_threads(n);
+    let out = f();
+    set_cpu_threads(before);
+    out
+}
+
 /// Parses `cpu`, `cuda` or `cuda:N` into a libtorch device (without autodiff).
 pub fn parse_device(s: &str) -> Result<Device, DeviceParseError> {
     Ok(s.parse::<DeviceSpec>()?.device())
@@ -82,5 +96,15 @@ mod tests {
             let err = bad.parse::<DeviceSpec>().unwrap_err().to_string();
             assert!(err.contains("expected `cpu`"), "{err}");
         }
+    }
+
+    #[test]
+    fn with_cpu_threads_sets_then_restores() {
+        let before = cpu_threads();
+        let other = if before == 1 { 2 } else { 1 };
+        assert_eq!(with_cpu_threads(other, cpu_threads), other);
+        assert_eq!(cpu_threads(), before);
+        // 0 keeps the current count.
+        assert_eq!(with_cpu_threads(0, cpu_threads), before);
     }
 }

@@ -16,6 +16,7 @@ use crate::data::augment::AugmentConfig;
 use crate::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
 use crate::data::store::{Dataset, META_FILE, read_episode};
 use crate::nn::config::{NnConfig, ObsMode};
+use crate::nn::device::with_cpu_threads;
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
@@ -134,8 +135,13 @@ pub fn sampler_config(nn: &NnConfig, batch: usize) -> SamplerConfig {
 /// The run file holding the state normaliser (min–max of the training frames).
 pub const STATE_NORMALIZER_FILE: &str = "state_normalizer.json";
 
-/// Runs the whole pipeline.
+/// Runs the whole pipeline, its networks on `train.torch_threads` libtorch threads.
 pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
+    with_cpu_threads(cfg.train.torch_threads, || train_run(cfg, opts))
+}
+
+/// [`calvin_train`] on the current libtorch threads.
+fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let t = &cfg.train;
     let method = t.method;
     let nn = method.networks(&nn_config(cfg)?);
