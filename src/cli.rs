@@ -146,6 +146,10 @@ pub struct EvaluateArgs {
     /// Only pairs whose target tasks include this one (e.g. open_drawer).
     #[arg(long)]
     pub only_task: Option<String>,
+    /// Pair order: shortest (every n shortest first), spread (evenly over the lengths) or per_task
+    /// (the reference's one-task protocol: shortest first per task) (default: eval.pair_order).
+    #[arg(long)]
+    pub pair_order: Option<String>,
 }
 
 /// `on` / `off`.
@@ -438,6 +442,15 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
         agent,
         workers: a.workers,
         only_task: a.only_task.clone(),
+        pair_order: a
+            .pair_order
+            .as_deref()
+            .map(|v| {
+                toml::Value::String(v.into()).try_into::<crate::config::PairOrder>().map_err(|_| {
+                    anyhow::anyhow!("--pair-order {v}: unknown order; choose shortest, spread or per_task")
+                })
+            })
+            .transpose()?,
         planner: crate::eval::PlannerOverrides {
             sampler: a
                 .sampler

@@ -235,8 +235,23 @@ fn one_thread() -> usize {
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum PairOrder {
+    /// Every number of tasks shortest first (the reference's multi-task `lh_easy` order).
     Shortest,
+    /// Evenly spread over the length-sorted index (harder pairs included).
     Spread,
+    /// The reference's one-task protocol (`tacorl_easy`: shortest first *per task*): one-task pairs
+    /// taken round-robin over the tasks, each task's shortest first; 2 and 3 tasks shortest first.
+    PerTask,
+}
+
+impl PairOrder {
+    pub fn name(self) -> &'static str {
+        match self {
+            PairOrder::Shortest => "shortest",
+            PairOrder::Spread => "spread",
+            PairOrder::PerTask => "per_task",
+        }
+    }
 }
 
 /// The training pipeline (`[train]`).

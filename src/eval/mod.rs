@@ -40,6 +40,8 @@ pub struct EvalOpts {
     pub workers: Option<usize>,
     /// Only pairs whose targets include this task (by name).
     pub only_task: Option<String>,
+    /// Overrides `eval.pair_order`.
+    pub pair_order: Option<PairOrder>,
     /// Planner ablations (`--sampler`, `--ddim-steps`, `--guidance`, `--delta-target`).
     pub planner: PlannerOverrides,
     /// Overrides the run's `sim.random_action_prob` (the robustness experiment).
@@ -61,6 +63,7 @@ impl EvalOpts {
             agent: None,
             workers: None,
             only_task: None,
+            pair_order: None,
             planner: PlannerOverrides::default(),
             random_action_prob: None,
             seed,
@@ -129,6 +132,9 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     if let Some(n) = o.rollouts {
         e.rollouts = n;
     }
+    if let Some(order) = o.pair_order {
+        e.pair_order = order;
+    }
     if let Some(t) = &o.tasks {
         e.tasks = t.clone();
     }
@@ -145,6 +151,26 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
         bail!("--tasks: {n} is not a number of tasks (1, 2 or 3)");
     }
     Ok(e)
+}
+
+/// `k` of the length-sorted one-task `pairs`, taken round-robin over their tasks (in task order),
+/// each task's shortest first, so that no task fills the budget alone.
+fn round_robin_by_task(pairs: &[Pair], k: usize) -> Vec<Pair> {
+    let mut by_task: std::collections::BTreeMap<u64, std::collections::VecDeque<Pair>> = Default::default();
+    for p in pairs {
+        by_task.entry(p.tasks).or_default().push_back(*p);
+    }
+    let mut out = Vec::with_capacity(k);
+    while out.len() < k {
+        for queue in by_task.values_mut() {
+            if let Some(p) = queue.pop_front()
+                && out.len() < k
+            {
+                out.push(p);
+            }
+        }
+    }
+    out
 }
 
 /// Up to `e.rollouts` validation pairs per number of tasks, in the configured order; an error
@@ -172,7 +198,8 @@ pub fn select_pairs(ds: &Dataset, e: &EvalConfig, only_task: Option<&str>) -> Re
         }
         let k = e.rollouts.min(all.len());
         match e.pair_order {
-            PairOrder::Shortest => out.extend_from_slice(&all[..k]),
+            PairOrder::PerTask if n == 1 => out.extend(round_robin_by_task(&all, k)),
+            PairOrder::Shortest | PairOrder::PerTask => out.extend_from_slice(&all[..k]),
             PairOrder::Spread => out.extend((0..k).map(|i| all[i * all.len() / k])),
         }
     }
@@ -326,6 +353,9 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
     let ds = Dataset::open(&data_dir).with_context(|| format!("the evaluation dataset of {}", o.run.display()))?;
     let pairs = select_pairs(&ds, &e, o.only_task.as_deref())?;
+    // Another pair order than the run's is another protocol: its own label and report folder.
+    let order: Vec<String> =
+        (e.pair_order != cfg.eval.pair_order).then(|| format!("pairs {}", e.pair_order.name())).into_iter().collect();
     let mut cfg = cfg;
     cfg.eval = e.clone();
     if let Some(p) = o.random_action_prob {
@@ -337,17 +367,17 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     let t0 = Instant::now();
     let method = cfg.train.method;
     let (mut agent, gifs, variant): (Box<dyn Agent>, usize, Vec<String>) = match e.agent {
-        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, vec![]),
+        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, order),
         AgentKind::PlayLmp => {
             let (run_cfg, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
-            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().collect();
+            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(order).collect();
             let mut agent = PlayLmpAgent::new(policy, e.skill_duration, e.skill_action, o.seed);
             agent.set_label(with_variant(agent_label(method, e.agent), &variant));
             (Box::new(agent), e.gif_rollouts, variant)
         }
         AgentKind::SkillReplay => {
             let (run_cfg, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
-            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().collect();
+            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(order).collect();
             let label = with_variant(agent_label(method, e.agent), &variant);
             let agent = SkillReplayAgent::new(policy, &ds, &pairs, e.skill_duration, e.skill_action, o.seed, &label)?;
             (Box::new(agent), e.gif_rollouts, variant)
@@ -370,6 +400,7 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
             }
             let variant = planner_variant(&policy.nn.planner, policy.nn.diffusion.steps, &e, &run_cfg.eval);
             let variant = if e.agent == AgentKind::Gcbc { vec![] } else { variant };
+            let variant: Vec<String> = variant.into_iter().chain(order).collect();
             let label = with_variant(agent_label(method, e.agent), &variant);
             let obs_mode = policy.nn.obs;
             let mut agent = dtamp_agent(policy, &e, o.seed, &label);
@@ -517,4 +548,26 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
         paths.push(path);
     }
     Ok(paths)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pair(start: usize, len: usize, task: u32) -> Pair {
+        Pair { start, end: start + len, n_tasks: 1, tasks: 1 << task }
+    }
+
+    #[test]
+    fn per_task_order_takes_each_tasks_shortest_in_turn() {
+        // Length-sorted, as the index: task 0 owns the four shortest pairs.
+        let pairs =
+            [pair(0, 11, 0), pair(20, 11, 0), pair(40, 12, 0), pair(60, 12, 0), pair(80, 30, 2), pair(120, 40, 5)];
+        let got: Vec<(usize, u64)> = round_robin_by_task(&pairs, 5).iter().map(|p| (p.start, p.tasks)).collect();
+        // Round 1: each task's shortest (task order 0, 2, 5); round 2: task 0's next ones.
+        assert_eq!(got, vec![(0, 1), (80, 4), (120, 32), (20, 1), (40, 1)]);
+        // Shortest first would have taken task 0 alone.
+        assert!(pairs[..4].iter().all(|p| p.tasks == 1));
+        assert_eq!(round_robin_by_task(&pairs, 6).len(), 6);
+    }
 }
