@@ -336,6 +336,11 @@ pub struct CollectConfig {
     pub pair_max_len: [usize; 3],
     /// Worker threads when `--workers` is not given.
     pub workers: usize,
+    /// Seed of the scripted play that `calvin-train` collects when its dataset is missing. Fixed,
+    /// not the training `--seed`: every seed and method of a comparison must train and be scored on
+    /// the same data and evaluation pairs.
+    #[serde(default)]
+    pub seed: u64,
 }
 
 /// Simulator and controller settings (`[sim]`).

@@ -5,6 +5,7 @@
 #   tools/campaign.sh            # run what is missing, in the order below, keeping each result
 #   tools/campaign.sh --list     # say what is kept and what is missing
 #   tools/campaign.sh RUN…       # only these runs of the plan (e.g. default-gcbc-p0.3)
+# Every run is also evaluated on the reference's per-task one-task pairs (eval-pairs-pertask/).
 # Each training run takes its stage times from the CPU default (GCBC ≈ 15 min with its evaluation,
 # DTAMP−LMP ≈ 65 min, DTAMP and its ablations ≈ 2 h each); the dataset is collected first when missing (≈ 6 min).
 set -euo pipefail
@@ -59,5 +60,8 @@ for entry in "${plan[@]}"; do
     echo "== $run: evaluate --agent $agent"
     "$bin" evaluate --run "runs/$run" --agent "$agent" --seed "$seed"
   done
+  # The reference's one-task protocol as well (2- and 3-task pairs are the same in both orders).
+  echo "== $run: evaluate --pair-order per_task --tasks 1"
+  "$bin" evaluate --run "runs/$run" --pair-order per_task --tasks 1 --seed "$seed"
   tools/keep_results.sh "runs/$run"
 done

@@ -164,7 +164,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
             &data_dir,
             cfg.collect.frames,
             cfg.collect.workers,
-            opts.seed,
+            cfg.collect.seed,
             partial,
             opts.show_progress,
         )?;
