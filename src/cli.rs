@@ -152,6 +152,19 @@ pub struct EvaluateArgs {
     pub pair_order: Option<String>,
 }
 
+/// The config enum named by a flag's value (its TOML spelling), or an error naming the flag,
+/// the value and the `choices`.
+fn choice<T: serde::de::DeserializeOwned>(value: &Option<String>, flag: &str, choices: &str) -> Result<Option<T>> {
+    value
+        .as_deref()
+        .map(|v| {
+            toml::Value::String(v.into())
+                .try_into::<T>()
+                .map_err(|_| anyhow::anyhow!("{flag} {v}: unknown value; choose {choices}"))
+        })
+        .transpose()
+}
+
 /// `on` / `off`.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Toggle {
@@ -442,39 +455,15 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
         agent,
         workers: a.workers,
         only_task: a.only_task.clone(),
-        pair_order: a
-            .pair_order
-            .as_deref()
-            .map(|v| {
-                toml::Value::String(v.into()).try_into::<crate::config::PairOrder>().map_err(|_| {
-                    anyhow::anyhow!("--pair-order {v}: unknown order; choose shortest, spread or per_task")
-                })
-            })
-            .transpose()?,
+        pair_order: choice(&a.pair_order, "--pair-order", "shortest, spread or per_task")?,
         planner: crate::eval::PlannerOverrides {
-            sampler: a
-                .sampler
-                .as_deref()
-                .map(|v| {
-                    toml::Value::String(v.into()).try_into::<crate::config::EvalSampler>().map_err(|_| {
-                        anyhow::anyhow!("--sampler {v}: unknown sampler; choose config, ddpm, ddim or paper_eq10")
-                    })
-                })
-                .transpose()?,
+            sampler: choice(&a.sampler, "--sampler", "config, ddpm, ddim or paper_eq10")?,
             ddim_steps: a.ddim_steps,
             guidance: a.guidance.map(|g| g == Toggle::On),
             delta_target: a.delta_target,
             delta: a.delta,
             tau_lim: a.tau_lim,
-            skill_action: a
-                .skill_action
-                .as_deref()
-                .map(|v| {
-                    toml::Value::String(v.into())
-                        .try_into::<crate::nn::lmp::SkillAction>()
-                        .map_err(|_| anyhow::anyhow!("--skill-action {v}: unknown rule; choose mean, mode or sample"))
-                })
-                .transpose()?,
+            skill_action: choice(&a.skill_action, "--skill-action", "mean, mode or sample")?,
         },
         random_action_prob: a.random_action_prob,
         seed: a.run.seed,
