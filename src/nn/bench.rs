@@ -189,7 +189,8 @@ fn bench_config(
     // libtorch's current thread count and on one thread (the evaluation default, `eval.torch_threads`).
     let milestone = g0.clone();
     let threads = cpu_threads();
-    for batch in [1, args.control_batch] {
+    let batches = if args.control_batch > 1 { vec![1, args.control_batch] } else { vec![1] };
+    for batch in batches {
         let frame = random_obs(cfg, batch, 1, &device, &mut r);
         let milestone = milestone.clone().repeat_dim(0, batch);
         let mut counts = vec![threads];

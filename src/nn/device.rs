@@ -61,7 +61,8 @@ pub fn cpu_threads() -> usize {
 
 /// Runs `f` with libtorch on `n` intra-op CPU threads, then restores the previous count. Small
 /// inference calls (a control step: a few ms of tiny ops) run several times faster on one thread
-/// than on two, where OpenMP's wake-ups dominate; training keeps the machine's threads.
+/// than on two, where OpenMP's wake-ups dominate (`eval.torch_threads`, `train.torch_threads`);
+/// `n = 0` keeps the current count.
 pub fn with_cpu_threads<T>(n: usize, f: impl FnOnce() -> T) -> T {
     let before = cpu_threads();
     if n == 0 || n == before {

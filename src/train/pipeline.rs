@@ -170,6 +170,14 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         )?;
     }
     let ds = Dataset::open(&data_dir)?;
+    if ds.meta.seed != cfg.collect.seed {
+        eprintln!(
+            "warning: {}: collected with play seed {}, not collect.seed = {}; runs compared with one another need the same dataset",
+            data_dir.join(META_FILE).display(),
+            ds.meta.seed,
+            cfg.collect.seed
+        );
+    }
     if nn.obs == ObsMode::Rgb && ds.meta.static_size as usize != nn.image_size {
         bail!(
             "{}: images are {} px but the networks expect image_size = {} ({}); collect with collect.static_size = {}",
