@@ -10,7 +10,8 @@
 //! - [`unet`], [`diffusion`], [`planner`]: the latent diffusion milestone planner.
 //! - [`dtamp`]: the unified DTAMP loss and the encode / plan / act API.
 //! - [`gru`], [`dml`], [`lmp`]: the Play-LMP skill model.
-//! - [`torch_gru`]: libtorch's native GRU as one Burn autodiff op (speed).
+//! - [`torch_op`]: a libtorch computation as one Burn (autodiff) op; [`torch_gru`] (the native GRU)
+//!   and the U-Net's Conv1d → GroupNorm → Mish block use it (speed).
 //! - [`adam`]: Adam in one pass over memory per parameter (speed; equals Burn's Adam).
 //! - [`trainer`], [`grads`], [`rng`], [`device`], [`bench`]: plumbing.
 //!
@@ -84,6 +85,7 @@ pub mod perception;
 pub mod planner;
 pub mod rng;
 pub mod torch_gru;
+pub mod torch_op;
 pub mod trainer;
 pub mod unet;
 

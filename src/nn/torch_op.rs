@@ -1,0 +1,158 @@
+//! A libtorch computation run as **one** Burn operation; under autodiff, one graph node whose
+//! backward pass is libtorch's own autograd through that computation.
+//!
+//! Why: through Burn's dispatch and autodiff layers every tensor op costs tens of µs forward and
+//! more backward, and our small networks are op-overhead bound on the CPU. Where libtorch has a
+//! fused kernel for a chain of ops (`at::gru` for a whole GRU stack, `group_norm` and `mish` for
+//! the U-Net's Conv1d → GroupNorm → Mish block), calling it directly turns a dozen Burn nodes
+//! into one.
+//!
+//! How ([`call`]): the inputs are Burn tensors (activations and parameters alike, so Burn's
+//! autodiff keeps routing the parameters' gradients to their modules and checkpoints are
+//! unchanged). Untracked (inference, or no input requires a gradient), the closure runs under
+//! `no_grad` and its result becomes a plain Burn tensor. Tracked, the node's forward runs the
+//! closure on detached libtorch aliases of the tracked inputs that require grad, with libtorch's
+//! autograd recording, and keeps that tape as the node's state; its backward runs the tape once
+//! with the incoming gradient and hands each tracked input's gradient back to Burn.
+//! Tensors on any other backend get `None` and the caller runs its Burn ops instead.
+
+#![allow(deprecated)] // burn-tch is marked deprecated upstream; it is our backend (see nn::device).
+
+use burn::prelude::*;
+use burn_autodiff::Autodiff;
+use burn_autodiff::checkpoint::base::Checkpointer;
+use burn_autodiff::grads::Gradients;
+use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_backend::{AutodiffBackend, BackendTypes};
+use burn_tch::{LibTorch, TchTensor};
+use std::sync::{Arc, Mutex};
+
+type Ad = Autodiff<LibTorch>;
+type AdTensor = <Ad as BackendTypes>::FloatTensorPrimitive;
+
+/// One input of [`call`]: a Burn tensor of any rank, unwrapped to its backend primitive.
+pub enum Input {
+    Autodiff(AdTensor),
+    Plain(TchTensor),
+}
+
+impl Input {
+    /// `None` when `t` lives on neither `Autodiff<LibTorch>` nor `LibTorch`.
+    pub fn new<const D: usize>(t: Tensor<D>) -> Option<Input> {
+        if t.is_autodiff() {
+            t.try_into_primitive::<Ad>().ok().map(Input::Autodiff)
+        } else {
+            t.try_into_primitive::<LibTorch>().ok().map(Input::Plain)
+        }
+    }
+}
+
+/// The recorded libtorch tape of one forward call: the leaves standing for the tracked inputs
+/// and the output they produced.
+struct Tape<const N: usize> {
+    leaves: [Option<tch::Tensor>; N],
+    out: tch::Tensor,
+    /// Burn's handles of the inputs, held so Burn never reuses their buffers in place while the
+    /// tape still reads them.
+    _inputs: Vec<TchTensor>,
+}
+
+struct TapeState<const N: usize>(Arc<Mutex<Option<Tape<N>>>>);
+
+impl<const N: usize> Clone for TapeState<N> {
+    fn clone(&self) -> Self {
+        TapeState(self.0.clone())
+    }
+}
+
+impl<const N: usize> std::fmt::Debug for TapeState<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TapeState")
+    }
+}
+
+#[derive(Debug)]
+struct TorchBackward;
+
+impl<const N: usize> Backward<LibTorch, N> for TorchBackward {
+    type State = TapeState<N>;
+
+    fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = grads.consume::<LibTorch>(&ops.node);
+        let tape = ops.state.0.lock().expect("libtorch tape lock").take().expect("libtorch tape used once");
+        let wanted: Vec<(usize, burn_autodiff::NodeId)> =
+            ops.parents.iter().enumerate().filter_map(|(i, p)| p.as_ref().map(|p| (i, p.id))).collect();
+        let leaves: Vec<&tch::Tensor> =
+            wanted.iter().map(|(i, _)| tape.leaves[*i].as_ref().expect("tracked parent has a leaf")).collect();
+        let root = (&tape.out * &grad.tensor).sum(tch::Kind::Float);
+        let got = tch::Tensor::run_backward(&[root], &leaves, false, false);
+        for ((_, id), g) in wanted.into_iter().zip(got) {
+            grads.register::<LibTorch>(id, TchTensor::new(g));
+        }
+    }
+}
+
+fn alias(t: &TchTensor) -> TchTensor {
+    TchTensor { tensor: t.tensor.shallow_clone(), storage: t.storage.clone() }
+}
+
+fn run_autodiff<const N: usize>(inputs: [AdTensor; N], f: impl Fn(&[tch::Tensor; N], bool) -> tch::Tensor) -> AdTensor {
+    let tracked: [bool; N] = std::array::from_fn(|i| inputs[i].is_tracked());
+    let prep = TorchBackward
+        .prepare::<burn_autodiff::checkpoint::strategy::NoCheckpointing>(std::array::from_fn(|i| inputs[i].node()));
+    let inner: [TchTensor; N] = inputs.map(Ad::inner);
+    match prep.compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let leaves: [Option<tch::Tensor>; N] =
+                std::array::from_fn(|i| tracked[i].then(|| inner[i].tensor.detach().set_requires_grad(true)));
+            let views: [tch::Tensor; N] = std::array::from_fn(|i| {
+                leaves[i].as_ref().map_or_else(|| inner[i].tensor.shallow_clone(), |t| t.shallow_clone())
+            });
+            let out = f(&views, true);
+            let value = TchTensor::new(out.detach());
+            let tape = Tape { leaves, out, _inputs: inner.iter().map(alias).collect() };
+            prep.finish(TapeState(Arc::new(Mutex::new(Some(tape)))), value)
+        }
+        OpsKind::UnTracked(prep) => {
+            let _guard = tch::no_grad_guard();
+            let views: [tch::Tensor; N] = std::array::from_fn(|i| inner[i].tensor.shallow_clone());
+            prep.finish(TchTensor::new(f(&views, false)))
+        }
+    }
+}
+
+/// `f` (libtorch tensors in, one libtorch tensor of rank `D` out; its `bool` says whether
+/// gradients are being recorded, i.e. training) as one Burn op on `inputs`. `None` when an input
+/// is missing or not on libtorch, or the inputs mix autodiff and plain tensors (the caller then
+/// runs Burn ops).
+pub fn call<const N: usize, const D: usize>(
+    inputs: [Option<Input>; N],
+    f: impl Fn(&[tch::Tensor; N], bool) -> tch::Tensor,
+) -> Option<Tensor<D>> {
+    if inputs.iter().all(|i| matches!(i, Some(Input::Autodiff(_)))) {
+        let prims = inputs.map(|i| match i {
+            Some(Input::Autodiff(p)) => p,
+            _ => unreachable!("checked above"),
+        });
+        Some(Tensor::from_primitive::<Ad>(run_autodiff(prims, f)))
+    } else {
+        call_untracked(inputs.into(), |t| f(t.try_into().expect("N inputs"), false))
+    }
+}
+
+/// `f` on plain (non-autodiff) libtorch tensors under `no_grad`, any number of them: inference.
+/// `None` when an input is missing, tracked by autodiff or not on libtorch.
+pub fn call_untracked<const D: usize>(
+    inputs: Vec<Option<Input>>,
+    f: impl FnOnce(&[tch::Tensor]) -> tch::Tensor,
+) -> Option<Tensor<D>> {
+    let tensors = inputs
+        .into_iter()
+        .map(|i| match i {
+            Some(Input::Plain(p)) => Some(p.tensor),
+            _ => None,
+        })
+        .collect::<Option<Vec<_>>>()?;
+    let _guard = tch::no_grad_guard();
+    Some(Tensor::from_primitive::<LibTorch>(TchTensor::new(f(&tensors))))
+}
