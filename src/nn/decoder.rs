@@ -3,10 +3,10 @@
 //! Trained by MSE against the unaugmented frames; used to visualise milestones.
 
 use crate::nn::config::NnConfig;
+use crate::nn::native_conv::{self, Activation};
 use burn::nn::conv::{ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{relu, tanh};
 
 #[derive(Module, Debug)]
 pub struct ImageDecoder {
@@ -38,8 +38,7 @@ impl ImageDecoder {
         let mut x = self.fc.forward(g).reshape([n, self.fc_dim, 1, 1]);
         let last = self.deconvs.len() - 1;
         for (i, layer) in self.deconvs.iter().enumerate() {
-            x = layer.forward(x);
-            x = if i < last { relu(x) } else { tanh(x) };
+            x = native_conv::conv_transpose2d(layer, x, if i < last { Activation::Relu } else { Activation::Tanh });
         }
         x
     }

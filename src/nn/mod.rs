@@ -11,7 +11,7 @@
 //! - [`dtamp`]: the unified DTAMP loss and the encode / plan / act API.
 //! - [`gru`], [`dml`], [`lmp`]: the Play-LMP skill model.
 //! - [`torch_op`]: a libtorch computation as one Burn (autodiff) op; [`torch_gru`] (the native GRU)
-//!   and the U-Net's Conv1d → GroupNorm → Mish block use it (speed).
+//!   and the U-Net's blocks ([`unet`]) use it, as do [`native_conv`]'s conv layers (speed).
 //! - [`adam`]: Adam in one pass over memory per parameter (speed; equals Burn's Adam).
 //! - [`trainer`], [`grads`], [`rng`], [`device`], [`bench`]: plumbing.
 //!
@@ -81,6 +81,7 @@ pub mod grads;
 pub mod gru;
 pub mod lmp;
 pub mod mlp;
+pub mod native_conv;
 pub mod perception;
 pub mod planner;
 pub mod rng;

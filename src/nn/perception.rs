@@ -8,9 +8,10 @@
 
 use crate::nn::config::{NnConfig, ObsMode, PerceptionConfig};
 use crate::nn::mlp::{Mlp, l2_normalize};
+use crate::nn::native_conv::{self, Activation};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{relu, softmax};
+use burn::tensor::activation::softmax;
 
 /// A batch of observation sequences.
 #[derive(Debug, Clone)]
@@ -140,7 +141,7 @@ impl Perception {
                 let [b, t, c, h, w] = x.dims();
                 let mut f = x.clone().reshape([b * t, c, h, w]);
                 for conv in &self.convs {
-                    f = relu(conv.forward(f));
+                    f = native_conv::conv2d(conv, f, Activation::Relu);
                 }
                 let e = l2_normalize(mlp.forward(spatial_softmax(f)));
                 e.reshape([b, t, self.out_dim])

@@ -52,9 +52,10 @@ impl Input {
 struct Tape<const N: usize> {
     leaves: [Option<tch::Tensor>; N],
     out: tch::Tensor,
-    /// Burn's handles of the inputs, held so Burn never reuses their buffers in place while the
-    /// tape still reads them.
-    _inputs: Vec<TchTensor>,
+    /// Burn's handles of the inputs and of the output value, held so that Burn never reuses
+    /// their buffers in place while the tape still reads them (libtorch saves e.g. a tanh's or
+    /// a relu's output for its backward pass; Burn writes in place only into unshared buffers).
+    _shared: Vec<TchTensor>,
 }
 
 struct TapeState<const N: usize>(Arc<Mutex<Option<Tape<N>>>>);
@@ -110,7 +111,7 @@ fn run_autodiff<const N: usize>(inputs: [AdTensor; N], f: impl Fn(&[tch::Tensor;
             });
             let out = f(&views, true);
             let value = TchTensor::new(out.detach());
-            let tape = Tape { leaves, out, _inputs: inner.iter().map(alias).collect() };
+            let tape = Tape { leaves, out, _shared: inner.iter().chain([&value]).map(alias).collect() };
             prep.finish(TapeState(Arc::new(Mutex::new(Some(tape)))), value)
         }
         OpsKind::UnTracked(prep) => {
