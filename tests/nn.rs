@@ -13,6 +13,7 @@ use dtamp::nn::planner::Planner;
 use dtamp::nn::rng::gaussian_like;
 use dtamp::nn::trainer::Trainer;
 use dtamp::nn::unet::TemporalUnet;
+use dtamp::sim::env::ROBOT_OBS_DIM;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -483,9 +484,10 @@ fn save_then_load_gives_bit_identical_outputs() {
     let lmp = Lmp::new(&cfg, &device);
     let acts = gaussian_like([2, 4, 7], &device, &mut rng(12)).tanh();
     let frames = Obs::Rgb(gaussian_like([2, 4, 3, 16, 16], &device, &mut rng(13)).clamp(-1.0, 1.0));
+    let proprio = cfg.skill_decoder_proprio().then(|| gaussian_like([2, 1, ROBOT_OBS_DIM], &device, &mut rng(27)));
     let run_lmp = |m: &Lmp| {
         let z = m.skill_mean(&frames, acts.clone());
-        let (a, _) = m.decoder.step(&frames.narrow_time(0, 1), z.clone(), None);
+        let (a, _) = m.decoder.step(&frames.narrow_time(0, 1), proprio.as_ref(), z.clone(), None);
         [to_vec(z), to_vec(a)].concat()
     };
     let before = run_lmp(&lmp);
@@ -614,6 +616,7 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
         obs: Obs::Rgb(frames.clone().narrow(1, 0, t)),
         actions: Tensor::from_data(TensorData::new(actions, [b, t, cfg.lmp.action_dim]), device),
         goal: Obs::Rgb(frames.narrow(1, t, 1)),
+        proprio: cfg.skill_decoder_proprio().then(|| gaussian_like([b, t, ROBOT_OBS_DIM], device, r).tanh()),
     }
 }
 
@@ -633,24 +636,61 @@ fn lmp_loss_falls() {
     }
 }
 
+fn with_proprio(mut cfg: NnConfig) -> NnConfig {
+    cfg.lmp.decoder_proprio = true;
+    cfg
+}
+
+#[test]
+fn lmp_with_proprioception_learns_and_reads_it() {
+    let cfg = with_proprio(NnConfig::tiny());
+    cfg.validate().unwrap();
+    let device = train_device();
+    let batch = lmp_batch(&cfg, &device, &mut rng(23));
+    let mut trainer = lmp_trainer(Lmp::new(&cfg, &device), 1e-8);
+    let mut r = rng(24);
+    let nll: Vec<f64> = (0..60).map(|_| trainer.step(&batch, &mut r).unwrap().get("nll").unwrap()).collect();
+    let (first, last) = (mean(&nll[..3]), mean(&nll[57..]));
+    assert!(last < first - 0.4, "LMP nll with proprioception {first:.4} → {last:.4}");
+    // The actions depend on the proprioception: the same frames and z with other robot_obs differ.
+    let lmp = &trainer.model;
+    let frames = batch.obs.narrow_time(0, 1);
+    let z = gaussian_like([cfg.lmp.batch_size, cfg.lmp.skill_dim], &device, &mut rng(25)).tanh();
+    let p = batch.proprio.clone().unwrap().narrow(1, 0, 1);
+    let (a, _) = lmp.decoder.step(&frames, Some(&p), z.clone(), None);
+    let (b, _) = lmp.decoder.step(&frames, Some(&p.neg()), z, None);
+    let diff: f32 = to_vec(a).iter().zip(to_vec(b)).map(|(x, y)| (x - y).abs()).sum();
+    assert!(diff > 1e-3, "skill decoder ignores its proprioception input (Σ|Δa| = {diff})");
+    // A batch without the robot_obs is refused with the key named, before any update.
+    let err = trainer.step(&LmpBatch { proprio: None, ..batch }, &mut r).unwrap_err().to_string();
+    assert!(err.contains("lmp.decoder_proprio"), "{err}");
+    // State observations already hold robot_obs: there the switch changes nothing.
+    let state = with_proprio(NnConfig::state());
+    assert!(!state.skill_decoder_proprio());
+    assert_eq!(Lmp::new(&state, &device).num_params(), Lmp::new(&NnConfig::state(), &device).num_params());
+}
+
 #[test]
 fn skill_decoder_steps_match_the_full_window() {
-    let cfg = NnConfig::tiny();
-    let device = cpu();
-    let lmp = Lmp::new(&cfg, &device);
-    let frames = Obs::Rgb(gaussian_like([2, 5, 3, 16, 16], &device, &mut rng(21)).clamp(-1.0, 1.0));
-    let z = gaussian_like([2, cfg.lmp.skill_dim], &device, &mut rng(22)).tanh();
-    let (dist, _) = lmp.decoder.forward(&frames, z.clone(), None);
-    let full = to_vec(dist.deterministic().narrow(1, 4, 1));
-    let mut state = None;
-    let mut last = vec![];
-    for t in 0..5 {
-        let (a, s) = lmp.decoder.step(&frames.narrow_time(t, 1), z.clone(), state.as_ref());
-        state = Some(s);
-        last = to_vec(a);
-    }
-    for (x, y) in full.iter().zip(&last) {
-        assert!((x - y).abs() < 1e-5, "{full:?} vs {last:?}");
+    for cfg in [NnConfig::tiny(), with_proprio(NnConfig::tiny())] {
+        let device = cpu();
+        let lmp = Lmp::new(&cfg, &device);
+        let frames = Obs::Rgb(gaussian_like([2, 5, 3, 16, 16], &device, &mut rng(21)).clamp(-1.0, 1.0));
+        let proprio = cfg.skill_decoder_proprio().then(|| gaussian_like([2, 5, ROBOT_OBS_DIM], &device, &mut rng(26)));
+        let z = gaussian_like([2, cfg.lmp.skill_dim], &device, &mut rng(22)).tanh();
+        let (dist, _) = lmp.decoder.forward(&frames, proprio.as_ref(), z.clone(), None);
+        let full = to_vec(dist.deterministic().narrow(1, 4, 1));
+        let mut state = None;
+        let mut last = vec![];
+        for t in 0..5 {
+            let p = proprio.as_ref().map(|p| p.clone().narrow(1, t, 1));
+            let (a, s) = lmp.decoder.step(&frames.narrow_time(t, 1), p.as_ref(), z.clone(), state.as_ref());
+            state = Some(s);
+            last = to_vec(a);
+        }
+        for (x, y) in full.iter().zip(&last) {
+            assert!((x - y).abs() < 1e-5, "{full:?} vs {last:?}");
+        }
     }
 }
 

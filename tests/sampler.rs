@@ -2,6 +2,7 @@
 
 use dtamp::data::augment::AugmentConfig;
 use dtamp::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
+use dtamp::sim::env::ROBOT_OBS_DIM;
 use std::sync::Arc;
 
 /// Synthetic play data: episodes of the given lengths; every pixel of frame f is f mod 256, every
@@ -114,6 +115,11 @@ fn lmp_windows_are_padded_like_the_reference() {
                     assert!(row[..6].iter().all(|&v| v == 0.0), "padded motion dims are 0");
                     assert_eq!(row[6], a[(l - 1) * 7 + 6], "padded gripper repeats the last");
                 }
+                // The skill decoder's proprioception is the normalised robot_obs of the slot's frame,
+                // i.e. the leading ROBOT_OBS_DIM entries of the state observation.
+                let slot = i * 16 + k;
+                let obs = &b.obs[slot * STATE_DIM..slot * STATE_DIM + ROBOT_OBS_DIM];
+                assert_eq!(&b.proprio[slot * ROBOT_OBS_DIM..(slot + 1) * ROBOT_OBS_DIM], obs);
             }
         }
     }

@@ -14,7 +14,8 @@
 
 use super::milestones::{MilestoneTracker, TrackerParams, subsample};
 use super::{
-    Agent, AgentTrace, Episode, Observation, SkillState, actions_from, decode_step, observation_tensor, rows, to_vec,
+    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, actions_from, decode_step, observation_tensor,
+    rows, to_vec,
 };
 use crate::nn::config::{NnConfig, ObsMode, PlannerConfig};
 use crate::nn::dtamp::Dtamp;
@@ -281,7 +282,6 @@ impl Agent for DtampAgent {
 
         // 4. The action of every slot: the skill decoder's, continuing each one's recurrent
         // state, or the actor's raw action.
-        let frames = self.obs_tensor(obs);
         let Some(decoder) = &self.policy.skill_decoder else {
             let z: Vec<f32> = slots.iter().flat_map(|&s| self.slots[s].as_ref().expect("slot").z.clone()).collect();
             return Ok(actions_from(&z, slots.len()));
@@ -293,7 +293,9 @@ impl Agent for DtampAgent {
             zs.push(z.as_slice());
             states.push(hidden);
         }
-        decode_step(decoder, &self.policy.nn, &frames, &zs, &mut states, self.action, &mut self.rng)
+        let p = &self.policy;
+        let input = DecoderInput::new(decoder, &p.nn, &p.state_norm, &p.device, obs);
+        decode_step(decoder, &p.nn, &input, &zs, &mut states, self.action, &mut self.rng)
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

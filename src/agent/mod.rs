@@ -19,6 +19,7 @@ use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::lmp::{DecoderState, SkillAction, SkillDecoder};
 use crate::nn::perception::{MinMaxNormalizer, Obs};
+use crate::sim::env::ROBOT_OBS_DIM;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::Rng;
@@ -139,19 +140,47 @@ pub fn actions_from(v: &[f32], b: usize) -> Vec<[f64; 7]> {
 /// at a skill's first frame.
 pub type SkillState = Option<Vec<Vec<f32>>>;
 
+/// What the skill decoder reads at one control step: the (B, 1, …) frames and, with
+/// `lmp.decoder_proprio`, the (B, 1, ROBOT_OBS_DIM) normalised robot_obs.
+pub struct DecoderInput {
+    pub frames: Obs,
+    pub proprio: Option<Tensor<3>>,
+}
+
+impl DecoderInput {
+    /// The decoder's input for the current observations of a batch of rollouts.
+    pub fn new(
+        decoder: &SkillDecoder,
+        nn: &NnConfig,
+        norm: &MinMaxNormalizer,
+        dev: &Device,
+        obs: &[&Observation],
+    ) -> Self {
+        let proprio = decoder.uses_proprio().then(|| {
+            let mut v = vec![0.0; obs.len() * ROBOT_OBS_DIM];
+            for (o, out) in obs.iter().zip(v.chunks_mut(ROBOT_OBS_DIM)) {
+                // robot_obs leads the state vector, so the first ROBOT_OBS_DIM statistics apply.
+                norm.apply_into(&o.state[..ROBOT_OBS_DIM], out);
+            }
+            Tensor::from_data(TensorData::new(v, [obs.len(), 1, ROBOT_OBS_DIM]), dev)
+        });
+        DecoderInput { frames: observation_tensor(nn, norm, dev, obs), proprio }
+    }
+}
+
 /// One step of the skill decoder for a batch of rollouts: the action for each current frame under
 /// its skill z (rows of `z`), continuing and then updating each rollout's recurrent state.
 pub fn decode_step(
     decoder: &SkillDecoder,
     nn: &NnConfig,
-    frames: &Obs,
+    input: &DecoderInput,
     z: &[&[f32]],
     states: &mut [&mut SkillState],
     rule: SkillAction,
     rng: &mut impl Rng,
 ) -> Result<Vec<[f64; 7]>> {
     let b = z.len();
-    let dev = frames.device();
+    let dev = input.frames.device();
     let zdim = z.first().map_or(0, |r| r.len());
     let zt = Tensor::from_data(TensorData::new(z.concat(), [b, zdim]), &dev);
     let (layers, hsize) = (nn.lmp.decoder_layers, nn.lmp.decoder_hidden);
@@ -167,7 +196,7 @@ pub fn decode_step(
             Tensor::from_data(TensorData::new(v, [b, hsize]), &dev)
         })
         .collect();
-    let (dist, state) = decoder.forward(frames, zt, Some(&DecoderState { hidden }));
+    let (dist, state) = decoder.forward(&input.frames, input.proprio.as_ref(), zt, Some(&DecoderState { hidden }));
     let actions = dist.action(rule, nn.lmp.log_scale_min, rng).squeeze_dim::<2>(1);
     let actions = to_vec(actions)?;
     let state: Vec<Vec<f32>> = state.hidden.into_iter().map(to_vec).collect::<Result<_>>()?;

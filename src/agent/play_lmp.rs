@@ -3,7 +3,9 @@
 //! TACO-RL's Play-LMP does), the skill decoder's recurrent state is reset, and the decoder turns
 //! (frames since the skill started, z) into 7-d actions. No milestones, no critic.
 
-use super::{Agent, AgentTrace, Episode, Observation, SkillState, decode_step, observation_tensor, rows, to_vec};
+use super::{
+    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, decode_step, observation_tensor, rows, to_vec,
+};
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::lmp::{Lmp, SkillAction};
 use crate::nn::perception::MinMaxNormalizer;
@@ -101,7 +103,7 @@ impl Agent for PlayLmpAgent {
             }
         }
         // 2. The decoder's action for every slot.
-        let frames = tensor(obs);
+        let input = DecoderInput::new(&p.lmp.decoder, &p.nn, &p.state_norm, &p.device, obs);
         let (mut zs, mut states): (Vec<&[f32]>, Vec<&mut SkillState>) = (Vec::new(), Vec::new());
         let mut by_slot: Vec<Option<&mut Slot>> = self.slots.iter_mut().map(Option::as_mut).collect();
         for &s in slots {
@@ -110,7 +112,7 @@ impl Agent for PlayLmpAgent {
             zs.push(z.as_slice());
             states.push(hidden);
         }
-        decode_step(&p.lmp.decoder, &p.nn, &frames, &zs, &mut states, self.action, &mut self.rng)
+        decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, self.action, &mut self.rng)
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

@@ -9,8 +9,8 @@
 
 use super::play_lmp::LmpPolicy;
 use super::{
-    Agent, AgentTrace, Episode, Observation, SkillState, decode_step, observation_tensor, recorded_observation, rows,
-    to_vec,
+    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, decode_step, observation_tensor,
+    recorded_observation, rows, to_vec,
 };
 use crate::data::sampler::window_slot;
 use crate::data::store::{Dataset, Pair};
@@ -145,7 +145,7 @@ impl Agent for SkillReplayAgent {
 
     fn act(&mut self, slots: &[usize], obs: &[&Observation]) -> Result<Vec<[f64; 7]>> {
         let p = &self.policy;
-        let frames = observation_tensor(&p.nn, &p.state_norm, &p.device, obs);
+        let input = DecoderInput::new(&p.lmp.decoder, &p.nn, &p.state_norm, &p.device, obs);
         let (mut zs, mut states): (Vec<&[f32]>, Vec<&mut SkillState>) = (Vec::new(), Vec::new());
         let mut by_slot: Vec<Option<&mut Slot>> = self.slots.iter_mut().map(Option::as_mut).collect();
         for &s in slots {
@@ -159,7 +159,7 @@ impl Agent for SkillReplayAgent {
             zs.push(skills[k].as_slice());
             states.push(hidden);
         }
-        decode_step(&p.lmp.decoder, &p.nn, &frames, &zs, &mut states, self.action, &mut self.rng)
+        decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, self.action, &mut self.rng)
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

@@ -174,6 +174,9 @@ pub struct LmpBatch {
     pub goal: Vec<f32>,
     /// B × T × 7; padded steps repeat the last action with its 6 motion dims set to 0.
     pub actions: Vec<f32>,
+    /// B × T × ROBOT_OBS_DIM: the min–max-normalised robot_obs of each slot's frame (the skill
+    /// decoder's proprioception, `lmp.decoder_proprio`; cheap, so always filled).
+    pub proprio: Vec<f32>,
     pub len: Vec<usize>,
 }
 
@@ -327,7 +330,19 @@ impl Sampler {
             vec![Draw::sample(&self.cfg.augment, &mut rng); b]
         };
         let (goal, _) = self.observations(&goals, &goal_draws, 1, false);
-        LmpBatch { b, t: tmax, obs, goal, actions, len: lens }
+        let proprio = self.proprioception(&frames);
+        LmpBatch { b, t: tmax, obs, goal, actions, proprio, len: lens }
+    }
+
+    /// The min–max-normalised robot_obs of `frames` (frames × ROBOT_OBS_DIM): what the skill
+    /// decoder reads beside the image with `lmp.decoder_proprio`.
+    pub fn proprioception(&self, frames: &[usize]) -> Vec<f32> {
+        let mut out = vec![0f32; frames.len() * ROBOT_OBS_DIM];
+        for (o, &f) in out.chunks_mut(ROBOT_OBS_DIM).zip(frames) {
+            // robot_obs leads the state vector, so the first ROBOT_OBS_DIM statistics apply.
+            self.state_norm.apply_into(&self.data.states[f][..ROBOT_OBS_DIM], o);
+        }
+        out
     }
 
     /// Unaugmented, padded windows `[f, f + ℓ)` for skill labelling: observations

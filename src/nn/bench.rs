@@ -119,6 +119,9 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
         obs: random_obs(cfg, b, t, device, r),
         actions: gaussian_like([b, t, cfg.lmp.action_dim], device, r).tanh(),
         goal: random_obs(cfg, b, 1, device, r),
+        proprio: cfg
+            .skill_decoder_proprio()
+            .then(|| gaussian_like([b, t, crate::sim::env::ROBOT_OBS_DIM], device, r).tanh()),
     }
 }
 
@@ -260,12 +263,15 @@ fn time_control(
 ) -> Result<f64> {
     let mut state = None;
     let mut t = 0usize;
+    let [b, _] = frame.batch_time();
+    let proprio =
+        lmp.decoder.uses_proprio().then(|| Tensor::zeros([b, 1, crate::sim::env::ROBOT_OBS_DIM], &frame.device()));
     time_ms(steps, || {
         let (_g, z) = dtamp.control(frame, milestone.clone());
         if t.is_multiple_of(window) {
             state = None;
         }
-        let (action, s) = lmp.decoder.step(frame, z, state.as_ref());
+        let (action, s) = lmp.decoder.step(frame, proprio.as_ref(), z, state.as_ref());
         state = Some(s);
         t += 1;
         drop(action.into_data());

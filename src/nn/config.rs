@@ -278,6 +278,14 @@ pub struct LmpConfig {
     pub goal_encoder_hidden: Vec<usize>,
     pub decoder_hidden: usize,
     pub decoder_layers: usize,
+    /// Ours, not the reference's (its networks never see robot_obs): the skill decoder also reads
+    /// the min–max-normalised proprioception (robot_obs, 15-d: tcp position and orientation, gripper
+    /// width, 7 joint angles, gripper command) of every frame, beside the image embedding and z.
+    /// Only the decoder: milestones and goals stay image-only, as they must (a goal is an image).
+    /// Off (the reference) when absent; ignored with `obs = "state"`, whose observations already
+    /// hold robot_obs (see [`NnConfig::skill_decoder_proprio`]).
+    #[serde(default)]
+    pub decoder_proprio: bool,
     /// Logistic mixture components per end-effector dim (10).
     pub n_mixtures: usize,
     /// Bins of the discretised likelihood (code: 10, because of a positional argument; TACO-RL: 256).
@@ -378,6 +386,12 @@ impl NnConfig {
             ObsMode::Rgb => self.perception.out_dim,
             ObsMode::State => self.state_dim,
         }
+    }
+
+    /// Whether the skill decoder reads robot_obs beside its perception (`lmp.decoder_proprio` in
+    /// rgb mode; a state observation already is robot_obs ‖ scene_obs).
+    pub fn skill_decoder_proprio(&self) -> bool {
+        self.lmp.decoder_proprio && self.obs == ObsMode::Rgb
     }
 
     /// Checks ranges and shape arithmetic; the error names the key (relative to the nn table).

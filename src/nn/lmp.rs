@@ -19,6 +19,7 @@ use crate::nn::mlp::Mlp;
 use crate::nn::perception::{Obs, Perception};
 use crate::nn::rng::gaussian_like;
 use crate::nn::trainer::{LossValues, Trainer, finite_values};
+use crate::sim::env::ROBOT_OBS_DIM;
 use anyhow::{Result, bail};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
@@ -203,6 +204,8 @@ pub struct SkillDecoder {
     gripper: Linear,
     eef_dims: usize,
     n_mixtures: usize,
+    /// Width of the proprioception input (`lmp.decoder_proprio`: ROBOT_OBS_DIM, else 0).
+    proprio_dim: usize,
 }
 
 impl SkillDecoder {
@@ -212,8 +215,9 @@ impl SkillDecoder {
         let h = l.decoder_hidden;
         let eef = l.action_dim - 1;
         let head = || LinearConfig::new(h, eef * l.n_mixtures).init(device);
+        let proprio_dim = if nn.skill_decoder_proprio() { ROBOT_OBS_DIM } else { 0 };
         SkillDecoder {
-            gru: StackedGru::new(perception.out_dim() + l.skill_dim, h, l.decoder_layers, false, device),
+            gru: StackedGru::new(perception.out_dim() + l.skill_dim + proprio_dim, h, l.decoder_layers, false, device),
             means: head(),
             log_scales: head(),
             logits: head(),
@@ -221,14 +225,34 @@ impl SkillDecoder {
             perception,
             eef_dims: eef,
             n_mixtures: l.n_mixtures,
+            proprio_dim,
         }
     }
 
+    /// Whether the decoder reads proprioception (`lmp.decoder_proprio`).
+    pub fn uses_proprio(&self) -> bool {
+        self.proprio_dim > 0
+    }
+
     /// π(a_t | o_{≤t}, z) for every t of (B, T, …) frames, continuing from `state` (fresh if None).
-    pub fn forward(&self, obs: &Obs, z: Tensor<2>, state: Option<&DecoderState>) -> (ActionDistribution, DecoderState) {
+    /// `proprio` is (B, T, ROBOT_OBS_DIM) normalised robot_obs, required iff
+    /// [`uses_proprio`](Self::uses_proprio) (ignored otherwise).
+    pub fn forward(
+        &self,
+        obs: &Obs,
+        proprio: Option<&Tensor<3>>,
+        z: Tensor<2>,
+        state: Option<&DecoderState>,
+    ) -> (ActionDistribution, DecoderState) {
         let [b, t] = obs.batch_time();
         let zs = z.unsqueeze_dim::<3>(1).repeat_dim(1, t);
-        let x = Tensor::cat(vec![self.perception.forward(obs), zs], 2);
+        let mut parts = vec![self.perception.forward(obs), zs];
+        if self.uses_proprio() {
+            let p = proprio.expect("a skill decoder with lmp.decoder_proprio needs robot_obs");
+            assert_eq!(p.dims(), [b, t, self.proprio_dim], "skill decoder proprioception shape");
+            parts.push(p.clone());
+        }
+        let x = Tensor::cat(parts, 2);
         let (h, finals) = self.gru.forward(x, state.map(|s| s.hidden.as_slice()));
         let shape = [b, t, self.eef_dims, self.n_mixtures];
         let eef = Dml {
@@ -242,8 +266,14 @@ impl SkillDecoder {
     /// One control step: the deterministic action (B, A) for the newest frame (B, 1, …), given the
     /// state after the frames seen since the skill started (None at a skill's first frame). Equal to
     /// running [`forward`](Self::forward) over the whole history and taking its last output.
-    pub fn step(&self, frame: &Obs, z: Tensor<2>, state: Option<&DecoderState>) -> (Tensor<2>, DecoderState) {
-        let (dist, state) = self.forward(frame, z, state);
+    pub fn step(
+        &self,
+        frame: &Obs,
+        proprio: Option<&Tensor<3>>,
+        z: Tensor<2>,
+        state: Option<&DecoderState>,
+    ) -> (Tensor<2>, DecoderState) {
+        let (dist, state) = self.forward(frame, proprio, z, state);
         (dist.deterministic().squeeze_dim::<2>(1), state)
     }
 }
@@ -257,6 +287,8 @@ pub struct LmpBatch {
     pub actions: Tensor<3>,
     /// (B, 1, …) goal frame o_{t+ℓ}.
     pub goal: Obs,
+    /// (B, T, ROBOT_OBS_DIM) normalised robot_obs of the window's frames (`lmp.decoder_proprio`).
+    pub proprio: Option<Tensor<3>>,
 }
 
 #[derive(Debug, Clone)]
@@ -318,10 +350,16 @@ impl Lmp {
                 self.cfg.action_dim
             );
         }
+        if self.decoder.uses_proprio() && batch.proprio.as_ref().is_none_or(|p| p.dims() != [b, t, ROBOT_OBS_DIM]) {
+            bail!(
+                "LMP batch: lmp.decoder_proprio needs robot_obs of shape [{b}, {t}, {ROBOT_OBS_DIM}], got {:?}",
+                batch.proprio.as_ref().map(|p| p.dims())
+            );
+        }
         let q = self.recognition.forward(&batch.obs, batch.actions.clone());
         let p = self.proposal.forward(&batch.obs.narrow_time(0, 1), &batch.goal);
         let z = q.rsample(rng);
-        let (dist, _) = self.decoder.forward(&batch.obs, z, None);
+        let (dist, _) = self.decoder.forward(&batch.obs, batch.proprio.as_ref(), z, None);
         let nll = self.action_log_prob(&dist, batch.actions.clone()).mean().neg();
         let rho = self.cfg.kl_balance;
         let kl = q.kl(&p.detach()).mul_scalar(rho) + q.detach().kl(&p).mul_scalar(1.0 - rho);

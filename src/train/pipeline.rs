@@ -22,6 +22,7 @@ use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
 use crate::nn::planner::Planner;
 use crate::nn::trainer::{LossValues, Trainer};
+use crate::sim::env::ROBOT_OBS_DIM;
 use crate::train::codes::{Codes, planner_update};
 use crate::train::run::PLANNER_STAGE;
 use anyhow::{Context, Result, bail};
@@ -377,6 +378,9 @@ fn train_lmp(
             obs: obs_tensor(b.obs, b.b, b.t, nn, &dev),
             actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.t, 7]), &dev),
             goal: obs_tensor(b.goal, b.b, 1, nn, &dev),
+            proprio: nn
+                .skill_decoder_proprio()
+                .then(|| Tensor::from_data(TensorData::new(b.proprio, [b.b, b.t, ROBOT_OBS_DIM]), &dev)),
         };
         let mut rng = step_rng(opts.seed, 1, step);
         crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 3, step)));
