@@ -159,8 +159,7 @@ impl DecoderInput {
         let proprio = decoder.uses_proprio().then(|| {
             let mut v = vec![0.0; obs.len() * ROBOT_OBS_DIM];
             for (o, out) in obs.iter().zip(v.chunks_mut(ROBOT_OBS_DIM)) {
-                // robot_obs leads the state vector, so the first ROBOT_OBS_DIM statistics apply.
-                norm.apply_into(&o.state[..ROBOT_OBS_DIM], out);
+                norm.robot_obs_into(&o.state, out);
             }
             Tensor::from_data(TensorData::new(v, [obs.len(), 1, ROBOT_OBS_DIM]), dev)
         });

@@ -339,8 +339,7 @@ impl Sampler {
     pub fn proprioception(&self, frames: &[usize]) -> Vec<f32> {
         let mut out = vec![0f32; frames.len() * ROBOT_OBS_DIM];
         for (o, &f) in out.chunks_mut(ROBOT_OBS_DIM).zip(frames) {
-            // robot_obs leads the state vector, so the first ROBOT_OBS_DIM statistics apply.
-            self.state_norm.apply_into(&self.data.states[f][..ROBOT_OBS_DIM], o);
+            self.state_norm.robot_obs_into(&self.data.states[f], o);
         }
         out
     }

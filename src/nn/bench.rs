@@ -10,6 +10,7 @@ use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
 use crate::nn::rng::gaussian_like;
+use crate::sim::env::ROBOT_OBS_DIM;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::prelude::*;
@@ -119,9 +120,7 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
         obs: random_obs(cfg, b, t, device, r),
         actions: gaussian_like([b, t, cfg.lmp.action_dim], device, r).tanh(),
         goal: random_obs(cfg, b, 1, device, r),
-        proprio: cfg
-            .skill_decoder_proprio()
-            .then(|| gaussian_like([b, t, crate::sim::env::ROBOT_OBS_DIM], device, r).tanh()),
+        proprio: cfg.skill_decoder_proprio().then(|| gaussian_like([b, t, ROBOT_OBS_DIM], device, r).tanh()),
     }
 }
 
@@ -264,8 +263,7 @@ fn time_control(
     let mut state = None;
     let mut t = 0usize;
     let [b, _] = frame.batch_time();
-    let proprio =
-        lmp.decoder.uses_proprio().then(|| Tensor::zeros([b, 1, crate::sim::env::ROBOT_OBS_DIM], &frame.device()));
+    let proprio = lmp.decoder.uses_proprio().then(|| Tensor::zeros([b, 1, ROBOT_OBS_DIM], &frame.device()));
     time_ms(steps, || {
         let (_g, z) = dtamp.control(frame, milestone.clone());
         if t.is_multiple_of(window) {

@@ -9,6 +9,7 @@
 use crate::nn::config::{NnConfig, ObsMode, PerceptionConfig};
 use crate::nn::mlp::{Mlp, l2_normalize};
 use crate::nn::native_conv::{self, Activation};
+use crate::sim::env::ROBOT_OBS_DIM;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
 use burn::tensor::activation::softmax;
@@ -82,6 +83,12 @@ impl MinMaxNormalizer {
         let mut out = vec![0.0; x.len()];
         self.apply_into(x, &mut out);
         out
+    }
+
+    /// The normalised robot_obs part of a robot_obs ‖ scene_obs state (its first ROBOT_OBS_DIM
+    /// entries, scaled with their own statistics) into `out` (ROBOT_OBS_DIM long).
+    pub fn robot_obs_into(&self, state: &[f32], out: &mut [f32]) {
+        self.apply_into(&state[..ROBOT_OBS_DIM], &mut out[..ROBOT_OBS_DIM]);
     }
 
     /// [`apply`](Self::apply) into a caller's buffer (no allocation).
