@@ -108,8 +108,13 @@ fn compare_builds_the_table_from_per_rollout_records() {
     ];
     let mut paths = vec![];
     for (i, (run, agent, seed, rs)) in reports.iter().enumerate() {
-        let rollouts: Vec<_> =
+        let mut rollouts: Vec<_> =
             rs.iter().map(|&(n, s, steps)| serde_json::json!({"n_tasks": n, "success": s, "steps": steps})).collect();
+        if i == 1 {
+            // One of the two tasks of the failed 2-task chain held at the end: half credit.
+            rollouts[4]["tasks"] = serde_json::json!(["open_drawer", "turn_on_led"]);
+            rollouts[4]["completed"] = serde_json::json!(["turn_on_led"]);
+        }
         let v = serde_json::json!({"agent": agent, "run": run, "seed": seed, "rollouts": rollouts});
         let p = dir.join(format!("r{i}"));
         std::fs::create_dir_all(&p).unwrap();
@@ -128,10 +133,13 @@ fn compare_builds_the_table_from_per_rollout_records() {
     assert!((one.std - (0.125f64 * 0.125 * 2.0).sqrt()).abs() < 1e-12, "sample std of 0.5 and 0.25");
     assert!((one.avg_len - (10 + 20 + 300 * 5 + 30) as f64 / 8.0).abs() < 1e-9);
     assert_eq!(a.cells[1].per_seed, vec![1.0, 0.0]);
+    assert!((one.tasks_done - 0.375).abs() < 1e-12, "records without task names count their success");
+    assert!((a.cells[1].tasks_done - 0.75).abs() < 1e-12, "a success (1) and a half-done chain (0.5)");
     let md = dtamp::eval::compare::markdown(&methods);
     assert!(md.contains("| DTAMP · a | 0, 1 | 37.5 ± 17.7 % (8 rollouts) | 50.0 ± 70.7 % (2 rollouts) |"), "{md}");
     assert!(md.contains("| replay · b | 0 | 100.0 % ["), "{md}");
     assert!(md.contains("| – |"), "a method without 2-task rollouts has an empty cell: {md}");
+    assert!(md.contains("| DTAMP · a | 37.5 % | 75.0 % |"), "the partial-credit table: {md}");
     dtamp::eval::compare::write(&methods, &dir.join("out")).unwrap();
     assert!(dir.join("out/compare.png").exists() && dir.join("out/compare.json").exists());
     let _ = std::fs::remove_dir_all(&dir);

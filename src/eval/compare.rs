@@ -3,7 +3,7 @@
 //! method: their per-seed success rates give mean ± std (sample std, as the paper reports), and
 //! their pooled rollouts a 95 % Wilson interval. Every number comes from the per-rollout records.
 
-use super::report::{atomic_write, tasks_label, wilson};
+use super::report::{atomic_write, tasks_done, tasks_label, wilson};
 use crate::viz::plot::{BarGroup, Chart, save_chart};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -15,6 +15,10 @@ struct RolloutLite {
     n_tasks: u32,
     success: bool,
     steps: usize,
+    #[serde(default)]
+    tasks: Vec<String>,
+    #[serde(default)]
+    completed: Vec<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -40,6 +44,8 @@ pub struct Cell {
     pub ci95: (f64, f64),
     /// Mean steps over the pooled rollouts.
     pub avg_len: f64,
+    /// Mean share of the chain's tasks holding at the end, over the pooled rollouts (partial credit).
+    pub tasks_done: f64,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -49,6 +55,13 @@ pub struct Method {
     pub seeds: Vec<u64>,
     pub reports: Vec<String>,
     pub cells: Vec<Cell>,
+}
+
+impl Method {
+    /// The cell for `n` tasks, if this method was evaluated on such chains.
+    pub fn cell(&self, n: u32) -> Option<&Cell> {
+        self.cells.iter().find(|c| c.n_tasks == n)
+    }
 }
 
 /// `runs/x-s2` → `runs/x`.
@@ -123,6 +136,8 @@ pub fn compare(paths: &[PathBuf]) -> Result<Vec<Method>> {
                         successes: k,
                         ci95: wilson(k, all.len()),
                         avg_len: all.iter().map(|x| x.steps as f64).sum::<f64>() / all.len().max(1) as f64,
+                        tasks_done: all.iter().map(|x| tasks_done(&x.tasks, &x.completed, x.success)).sum::<f64>()
+                            / all.len().max(1) as f64,
                     }
                 })
                 .collect();
@@ -133,22 +148,26 @@ pub fn compare(paths: &[PathBuf]) -> Result<Vec<Method>> {
         .collect())
 }
 
-/// The Markdown table: one row per method, one column per number of tasks.
+/// A table header: the `first` columns, then one column per number of tasks.
+fn header(first: &[&str], counts: &[u32]) -> String {
+    let mut s = format!("| {} |", first.join(" | "));
+    for n in counts {
+        s += &format!(" {} |", tasks_label(*n));
+    }
+    format!("{s}\n|{}\n", "---|".repeat(first.len() + counts.len()))
+}
+
+/// The Markdown tables: success (one row per method, one column per number of tasks), then the
+/// share of the chains' tasks done (partial credit).
 pub fn markdown(methods: &[Method]) -> String {
     let mut counts: Vec<u32> = methods.iter().flat_map(|m| m.cells.iter().map(|c| c.n_tasks)).collect();
     counts.sort_unstable();
     counts.dedup();
-    let mut s = String::from("| method | seeds |");
-    for n in &counts {
-        s += &format!(" {} |", tasks_label(*n));
-    }
-    s += "\n|---|---|";
-    s += &"---|".repeat(counts.len());
-    s += "\n";
+    let mut s = header(&["method", "seeds"], &counts);
     for m in methods {
         s += &format!("| {} | {} |", m.label, m.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", "));
-        for n in &counts {
-            s += &match m.cells.iter().find(|c| c.n_tasks == *n) {
+        for &n in &counts {
+            s += &match m.cell(n) {
                 Some(c) if m.seeds.len() > 1 => {
                     format!(" {:.1} ± {:.1} % ({} rollouts) |", 100.0 * c.mean, 100.0 * c.std, c.rollouts)
                 }
@@ -161,6 +180,15 @@ pub fn markdown(methods: &[Method]) -> String {
                 ),
                 None => " – |".to_string(),
             };
+        }
+        s += "\n";
+    }
+    s += "\nShare of the chain's tasks holding at the end (partial credit, pooled rollouts):\n\n";
+    s += &header(&["method"], &counts);
+    for m in methods {
+        s += &format!("| {} |", m.label);
+        for &n in &counts {
+            s += &m.cell(n).map_or(" – |".into(), |c| format!(" {:.1} % |", 100.0 * c.tasks_done));
         }
         s += "\n";
     }
@@ -185,7 +213,7 @@ pub fn write(methods: &[Method], out: &Path) -> Result<()> {
         .map(|&n| {
             let bars = methods
                 .iter()
-                .filter_map(|m| m.cells.iter().find(|c| c.n_tasks == n).map(|c| (m, c)))
+                .filter_map(|m| m.cell(n).map(|c| (m, c)))
                 .map(|(m, c)| {
                     let err = if m.seeds.len() > 1 { c.std } else { (c.ci95.1 - c.ci95.0) / 2.0 };
                     (m.label.clone(), 100.0 * c.mean, 100.0 * err)

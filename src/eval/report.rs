@@ -25,6 +25,15 @@ pub fn tasks_label(n: u32) -> String {
     format!("{n} task{}", if n == 1 { "" } else { "s" })
 }
 
+/// Share of a chain's target tasks that hold at the end of a rollout (partial credit on chains;
+/// 1 for a success). Records without task names (hand-made ones) count their success flag.
+pub fn tasks_done(tasks: &[String], completed: &[String], success: bool) -> f64 {
+    if success || tasks.is_empty() {
+        return success as u8 as f64;
+    }
+    tasks.iter().filter(|t| completed.contains(t)).count() as f64 / tasks.len() as f64
+}
+
 /// 95 % Wilson score interval of `k` successes in `n` trials (z = 1.96), as fractions.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {
     if n == 0 {
@@ -63,6 +72,9 @@ pub struct TaskCountSummary {
     pub avg_len: f64,
     /// Mean steps to the goal over the successful rollouts (0 without successes; paper Table 4).
     pub avg_success_len: f64,
+    /// Mean share of the chain's tasks holding at the end ([`tasks_done`]; equals the success rate
+    /// for one task).
+    pub tasks_done: f64,
     pub horizon: usize,
 }
 
@@ -127,6 +139,7 @@ impl Report {
                     rate: Rate::of(rs.iter().filter(|r| r.success).count(), rs.len()),
                     avg_len: mean(rs.iter().map(|r| r.steps as f64)),
                     avg_success_len: mean(rs.iter().filter(|r| r.success).map(|r| r.steps as f64)),
+                    tasks_done: mean(rs.iter().map(|r| tasks_done(&r.tasks, &r.completed, r.success))),
                     horizon: rs.first().map(|r| r.horizon).unwrap_or(0),
                 }
             })
@@ -180,8 +193,8 @@ impl Report {
         let mut s = format!(
             "# Evaluation: {}\n\nRun `{}`, dataset `{}`, seed {}, milestone rule `{:?}`, sampler `{:?}`, δ = {}, \
              τ_lim = {}, skill duration {}.\n\n## Success by number of tasks\n\n\
-             | tasks | rollouts | success | 95 % CI | avg. length | steps to goal (successes) | horizon |\n\
-             |---|---|---|---|---|---|---|\n",
+             | tasks | rollouts | success | 95 % CI | tasks done ¹ | avg. length | steps to goal (successes) | \
+             horizon |\n|---|---|---|---|---|---|---|---|\n",
             self.agent,
             self.run,
             self.dataset,
@@ -194,17 +207,19 @@ impl Report {
         );
         for t in &self.by_tasks {
             s += &format!(
-                "| {} | {} | {:.1} % | {:.1}–{:.1} % | {:.1} | {:.1} | {} |\n",
+                "| {} | {} | {:.1} % | {:.1}–{:.1} % | {:.1} % | {:.1} | {:.1} | {} |\n",
                 t.n_tasks,
                 t.rate.rollouts,
                 100.0 * t.rate.rate,
                 100.0 * t.rate.ci95.0,
                 100.0 * t.rate.ci95.1,
+                100.0 * t.tasks_done,
                 t.avg_len,
                 t.avg_success_len,
                 t.horizon
             );
         }
+        s += "\n¹ mean share of the chain's target tasks that hold at the last step (partial credit).\n";
         s += &format!(
             "\nPlanning: {:.1} ms per plan, {:.2} plans per rollout. Agent: {:.2} ms per step; simulator: {:.2} ms \
              per step (worker time). Wall time {:.0} s. Simulator failures: {}.\n",
@@ -301,5 +316,17 @@ mod tests {
         assert!(lo.abs() < 1e-12, "{lo}");
         assert!((hi - 0.1611).abs() < 1e-3, "{hi}");
         assert_eq!(wilson(5, 5).1, 1.0);
+    }
+
+    #[test]
+    fn tasks_done_gives_partial_credit_for_the_chain() {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let chain = names(&["open_drawer", "turn_on_led", "lift_red_block_table"]);
+        assert_eq!(tasks_done(&chain, &names(&[]), false), 0.0);
+        assert!((tasks_done(&chain, &names(&["turn_on_led"]), false) - 1.0 / 3.0).abs() < 1e-12);
+        // A completed task that is not a target earns nothing.
+        assert!((tasks_done(&chain, &names(&["open_drawer", "close_drawer"]), false) - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(tasks_done(&chain, &chain, true), 1.0);
+        assert_eq!(tasks_done(&[], &[], true), 1.0);
     }
 }
