@@ -3,7 +3,7 @@
 //! method: their per-seed success rates give mean ± std (sample std, as the paper reports), and
 //! their pooled rollouts a 95 % Wilson interval. Every number comes from the per-rollout records.
 
-use super::report::{atomic_write, tasks_done, tasks_label, wilson};
+use super::report::{atomic_write, mean, tasks_done, tasks_label, wilson};
 use crate::viz::plot::{BarGroup, Chart, save_chart};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -121,23 +121,23 @@ pub fn compare(paths: &[PathBuf]) -> Result<Vec<Method>> {
                     let all: Vec<&RolloutLite> =
                         reports.iter().flat_map(|(_, r)| r.rollouts.iter().filter(|x| x.n_tasks == n)).collect();
                     let k = all.iter().filter(|x| x.success).count();
-                    let mean = per_seed.iter().sum::<f64>() / per_seed.len().max(1) as f64;
+                    let seed_mean = mean(per_seed.iter().copied());
                     let std = if per_seed.len() > 1 {
-                        (per_seed.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (per_seed.len() - 1) as f64).sqrt()
+                        (per_seed.iter().map(|v| (v - seed_mean).powi(2)).sum::<f64>() / (per_seed.len() - 1) as f64)
+                            .sqrt()
                     } else {
                         0.0
                     };
                     Cell {
                         n_tasks: n,
                         per_seed,
-                        mean,
+                        mean: seed_mean,
                         std,
                         rollouts: all.len(),
                         successes: k,
                         ci95: wilson(k, all.len()),
-                        avg_len: all.iter().map(|x| x.steps as f64).sum::<f64>() / all.len().max(1) as f64,
-                        tasks_done: all.iter().map(|x| tasks_done(&x.tasks, &x.completed, x.success)).sum::<f64>()
-                            / all.len().max(1) as f64,
+                        avg_len: mean(all.iter().map(|x| x.steps as f64)),
+                        tasks_done: mean(all.iter().map(|x| tasks_done(&x.tasks, &x.completed, x.success))),
                     }
                 })
                 .collect();

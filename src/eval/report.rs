@@ -112,7 +112,8 @@ pub struct Report {
     pub rollouts: Vec<RolloutRecord>,
 }
 
-fn mean(v: impl Iterator<Item = f64>) -> f64 {
+/// Mean of the values (0 for none).
+pub(super) fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     if n > 0 { s / n as f64 } else { 0.0 }
 }
