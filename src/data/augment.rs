@@ -63,53 +63,71 @@ impl Draw {
     }
 }
 
+/// x ↦ 2x/255 − 1 for every uint8 value.
+fn normalize_lut() -> &'static [f32; 256] {
+    static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    LUT.get_or_init(|| std::array::from_fn(|v| v as f32 * (2.0 / 255.0) - 1.0))
+}
+
 /// Normalises an H × W × 3 uint8 image into a 3 × H × W float image in [−1, 1] (no augmentation).
 pub fn normalize_chw(src: &[u8], size: usize, out: &mut [f32]) {
+    let lut = normalize_lut();
     let plane = size * size;
-    for p in 0..plane {
-        for c in 0..3 {
-            out[c * plane + p] = src[p * 3 + c] as f32 * (2.0 / 255.0) - 1.0;
-        }
+    let (r, rest) = out[..3 * plane].split_at_mut(plane);
+    let (g, b) = rest.split_at_mut(plane);
+    for (p, px) in src[..3 * plane].chunks_exact(3).enumerate() {
+        r[p] = lut[px[0] as usize];
+        g[p] = lut[px[1] as usize];
+        b[p] = lut[px[2] as usize];
     }
 }
 
+/// `v ↦ round(a·v + c)` clamped to uint8, as a table (brightness: c = 0; contrast: blend with the mean).
+fn affine_lut(a: f32, c: f32) -> [u8; 256] {
+    std::array::from_fn(|v| (a * v as f32 + c).round().clamp(0.0, 255.0) as u8)
+}
+
 /// Augments an H × W × 3 uint8 image with `d` and writes the normalised 3 × H × W result to `out`.
-/// `scratch` must hold H × W × 3 bytes.
+/// `scratch` must hold H × W × 3 bytes. Brightness and contrast are per-value maps, so they run
+/// as 256-entry tables; the result equals the per-pixel formulas exactly (a unit test checks it).
 pub fn augment_chw(src: &[u8], size: usize, d: &Draw, scratch: &mut [u8], out: &mut [f32]) {
-    // Shift with zero fill (zero is −1 after normalisation, like the reference's fill).
+    // Shift with zero fill (zero is −1 after normalisation, like the reference's fill): output
+    // pixel (x, y) is source pixel (x − dx, y − dy), copied a row segment at a time.
     let n = size as i32;
+    let row = 3 * size;
+    let (x0, x1) = (d.dx.clamp(0, n), (n + d.dx).clamp(0, n));
     for y in 0..n {
-        for x in 0..n {
-            let (sx, sy) = (x - d.dx, y - d.dy);
-            let o = ((y * n + x) * 3) as usize;
-            if sx >= 0 && sy >= 0 && sx < n && sy < n {
-                let i = ((sy * n + sx) * 3) as usize;
-                scratch[o..o + 3].copy_from_slice(&src[i..i + 3]);
-            } else {
-                scratch[o..o + 3].fill(0);
-            }
+        let dst = &mut scratch[y as usize * row..(y as usize + 1) * row];
+        let sy = y - d.dy;
+        if sy < 0 || sy >= n || x0 >= x1 {
+            dst.fill(0);
+            continue;
         }
+        let (a, b) = (3 * x0 as usize, 3 * x1 as usize);
+        dst[..a].fill(0);
+        dst[b..].fill(0);
+        let s0 = sy as usize * row + 3 * (x0 - d.dx) as usize;
+        dst[a..b].copy_from_slice(&src[s0..s0 + (b - a)]);
     }
+    let px = size * size;
     for &op in &d.order {
         match op {
             0 if d.brightness != 1.0 => {
-                for v in scratch.iter_mut() {
-                    *v = (*v as f32 * d.brightness).round().clamp(0.0, 255.0) as u8;
-                }
+                let lut = affine_lut(d.brightness, 0.0);
+                scratch[..3 * px].iter_mut().for_each(|v| *v = lut[*v as usize]);
             }
             1 if d.contrast != 1.0 => {
                 // torchvision: blend with the mean of the grayscale image.
-                let mean = scratch
-                    .chunks(3)
+                let mean = scratch[..3 * px]
+                    .chunks_exact(3)
                     .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
                     .sum::<f32>()
-                    / (size * size) as f32;
-                for v in scratch.iter_mut() {
-                    *v = (d.contrast * *v as f32 + (1.0 - d.contrast) * mean).round().clamp(0.0, 255.0) as u8;
-                }
+                    / px as f32;
+                let lut = affine_lut(d.contrast, (1.0 - d.contrast) * mean);
+                scratch[..3 * px].iter_mut().for_each(|v| *v = lut[*v as usize]);
             }
             2 if d.hue != 0.0 => {
-                for p in scratch.chunks_mut(3) {
+                for p in scratch[..3 * px].chunks_exact_mut(3) {
                     let (h, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
                     let (r, g, b) = hsv_to_rgb((h + d.hue).rem_euclid(1.0), s, v);
                     p[0] = r;
@@ -208,5 +226,84 @@ mod tests {
             assert!((0.9..=1.1).contains(&d.brightness) && (0.9..=1.1).contains(&d.contrast));
             assert!(d.hue.abs() <= 0.02);
         }
+    }
+
+    /// The per-pixel normalisation the table version replaced (an oracle of the test below).
+    fn normalize_chw_per_pixel(src: &[u8], size: usize, out: &mut [f32]) {
+        let plane = size * size;
+        for p in 0..plane {
+            for c in 0..3 {
+                out[c * plane + p] = src[p * 3 + c] as f32 * (2.0 / 255.0) - 1.0;
+            }
+        }
+    }
+
+    /// The per-pixel augmentation the table version replaced (an oracle of the test below).
+    fn augment_chw_per_pixel(src: &[u8], size: usize, d: &Draw, scratch: &mut [u8], out: &mut [f32]) {
+        // Shift with zero fill (zero is −1 after normalisation, like the reference's fill).
+        let n = size as i32;
+        for y in 0..n {
+            for x in 0..n {
+                let (sx, sy) = (x - d.dx, y - d.dy);
+                let o = ((y * n + x) * 3) as usize;
+                if sx >= 0 && sy >= 0 && sx < n && sy < n {
+                    let i = ((sy * n + sx) * 3) as usize;
+                    scratch[o..o + 3].copy_from_slice(&src[i..i + 3]);
+                } else {
+                    scratch[o..o + 3].fill(0);
+                }
+            }
+        }
+        for &op in &d.order {
+            match op {
+                0 if d.brightness != 1.0 => {
+                    for v in scratch.iter_mut() {
+                        *v = (*v as f32 * d.brightness).round().clamp(0.0, 255.0) as u8;
+                    }
+                }
+                1 if d.contrast != 1.0 => {
+                    // torchvision: blend with the mean of the grayscale image.
+                    let mean = scratch
+                        .chunks(3)
+                        .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
+                        .sum::<f32>()
+                        / (size * size) as f32;
+                    for v in scratch.iter_mut() {
+                        *v = (d.contrast * *v as f32 + (1.0 - d.contrast) * mean).round().clamp(0.0, 255.0) as u8;
+                    }
+                }
+                2 if d.hue != 0.0 => {
+                    for p in scratch.chunks_mut(3) {
+                        let (h, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
+                        let (r, g, b) = hsv_to_rgb((h + d.hue).rem_euclid(1.0), s, v);
+                        p[0] = r;
+                        p[1] = g;
+                        p[2] = b;
+                    }
+                }
+                _ => {}
+            }
+        }
+        normalize_chw_per_pixel(scratch, size, out);
+    }
+
+    #[test]
+    fn tables_and_row_copies_equal_the_per_pixel_formulas() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let size = 16;
+        let src: Vec<u8> = (0..size * size * 3).map(|_| rng.random::<u8>()).collect();
+        let mut cfg = AugmentConfig::reference(128);
+        cfg.max_shift = 20; // beyond the image too
+        let (mut s1, mut s2) = (vec![0u8; size * size * 3], vec![0u8; size * size * 3]);
+        let (mut a, mut b) = (vec![0f32; 3 * size * size], vec![0f32; 3 * size * size]);
+        for _ in 0..300 {
+            let d = Draw::sample(&cfg, &mut rng);
+            augment_chw(&src, size, &d, &mut s1, &mut a);
+            augment_chw_per_pixel(&src, size, &d, &mut s2, &mut b);
+            assert_eq!(a, b, "{d:?}");
+        }
+        normalize_chw(&src, size, &mut a);
+        normalize_chw_per_pixel(&src, size, &mut b);
+        assert_eq!(a, b);
     }
 }

@@ -10,13 +10,16 @@ use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
 use crate::nn::rng::gaussian_like;
+use crate::data::sampler::{ActionSource, Prefetcher, Sampler, SkillTable};
 use crate::sim::env::ROBOT_OBS_DIM;
+use crate::train::pipeline::{dtamp_tensors, lmp_tensors, open_play_data, sampler_config};
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug, Clone)]
@@ -62,7 +65,17 @@ pub struct NnBenchArgs {
     /// The Python with PyTorch for `--torch` (tools/setup_torch.sh installs one here).
     #[arg(long, default_value = ".native/venv/bin/python")]
     pub python: PathBuf,
+    /// A collected dataset (e.g. calvin_data/default): also time the LMP and DTAMP updates with
+    /// their data, i.e. batches from the training sampler with augmentation on its prefetch thread,
+    /// at every config whose image size matches; with `--torch`, beside PyTorch's update after the
+    /// reference's torchvision augmentation of the same batch (needs torchvision).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
 }
+
+/// Batches the data-included rows keep ready (the CPU default's `train.prefetch`).
+const PREFETCH: usize = 3;
+const DATA_NOTE: &str = "sampled from --dataset, augmented on the prefetch thread";
 
 /// One measured row.
 #[derive(Debug, Clone)]
@@ -134,6 +147,16 @@ fn bench_config(
     args: &NnBenchArgs,
     authors: [Option<f64>; 4],
 ) -> Result<Vec<BenchRow>> {
+    let data = match &args.dataset {
+        Some(dir) if cfg.obs == ObsMode::Rgb => match open_play_data(dir, cfg, label) {
+            Ok((_, d)) => Some(Arc::new(d)),
+            Err(e) => {
+                eprintln!("[bench nn] {label}: no data-included rows: {e:#}");
+                None
+            }
+        },
+        _ => None,
+    };
     let mut rows = vec![];
     let mut row = |what: String, ours_ms: f64, authors_ms: Option<f64>| {
         eprintln!("[bench nn] {label}: {what}: {ours_ms:.1} ms");
@@ -149,6 +172,19 @@ fn bench_config(
     row(format!("DTAMP update (batch {b}×{h})"), ms, authors[0]);
     let dtamp = trainer.model.valid();
     drop(trainer);
+    if let Some(data) = &data {
+        // Skill targets cost the same whatever their values: a zero table stands for the labels.
+        let sc = sampler_config(cfg, b);
+        let skills = SkillTable::zeros(data.frames(), sc.lmp_min_len, sc.lmp_max_len, cfg.actor.act_dim);
+        let source = if cfg.actor.act_dim == 7 { ActionSource::Raw } else { ActionSource::Skills(Arc::new(skills)) };
+        let mut sampler = Sampler::new(Arc::clone(data), sc, 0)?;
+        let ms = time_ms(updates, || Ok(drop(sampler.next_dtamp(&source))))?;
+        row("… its data alone: one DTAMP batch sampled and augmented (rayon, no update running)".into(), ms, None);
+        let mut pf = Prefetcher::new(PREFETCH, move || sampler.next_dtamp(&source));
+        let mut trainer = dtamp_trainer(Dtamp::new(cfg, &train));
+        let ms = time_ms(updates, || trainer.step(&dtamp_tensors(pf.next_batch(), cfg, &train), &mut r).map(|_| ()))?;
+        row(format!("DTAMP update, data included ({DATA_NOTE})"), ms, None);
+    }
 
     let batch = lmp_batch(cfg, &train, &mut r);
     let lmp_params = Lmp::new(cfg, &train).num_params();
@@ -158,6 +194,15 @@ fn bench_config(
     row(format!("LMP update (batch {}×{}, decoder GRU {})", l.batch_size, l.window, l.decoder_hidden), ms, authors[1]);
     let lmp = trainer.model.valid();
     drop(trainer);
+    if let Some(data) = &data {
+        let mut sampler = Sampler::new(Arc::clone(data), sampler_config(cfg, l.batch_size), 0)?;
+        let ms = time_ms(updates, || Ok(drop(sampler.next_lmp())))?;
+        row("… its data alone: one LMP batch sampled and augmented (rayon, no update running)".into(), ms, None);
+        let mut pf = Prefetcher::new(PREFETCH, move || sampler.next_lmp());
+        let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps);
+        let ms = time_ms(updates, || trainer.step(&lmp_tensors(pf.next_batch(), cfg, &train), &mut r).map(|_| ()))?;
+        row(format!("LMP update, data included ({DATA_NOTE})"), ms, None);
+    }
     let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps).with_burn_adam(cfg.dtamp.adam_eps);
     let burn_ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
     row(format!("… the same with Burn's Adam instead of nn::adam ({:+.0} ms)", burn_ms - ms), burn_ms, None);
@@ -212,22 +257,23 @@ fn bench_config(
     if args.torch {
         let l = &cfg.lmp;
         let threads = cpu_threads().to_string();
-        let (ms, n) = run_torch(
-            args,
-            "torch_lmp_update.py",
-            &[
-                ("--layers", l.recognition_layers.to_string()),
-                ("--hidden", l.recognition_hidden.to_string()),
-                ("--dec-hidden", l.decoder_hidden.to_string()),
-                ("--batch", l.batch_size.to_string()),
-                ("--window", l.window.to_string()),
-                ("--image", cfg.image_size.to_string()),
-                ("--threads", threads.clone()),
-                ("--updates", updates.to_string()),
-            ],
-        )?;
+        let flags = vec![
+            ("--layers", l.recognition_layers.to_string()),
+            ("--hidden", l.recognition_hidden.to_string()),
+            ("--dec-hidden", l.decoder_hidden.to_string()),
+            ("--batch", l.batch_size.to_string()),
+            ("--window", l.window.to_string()),
+            ("--image", cfg.image_size.to_string()),
+            ("--threads", threads.clone()),
+            ("--updates", updates.to_string()),
+        ];
+        let (ms, n) = run_torch(args, "torch_lmp_update.py", &flags)?;
         check_params("LMP", n, lmp_params)?;
-        set_torch(&mut rows, "LMP update", ms);
+        set_torch(&mut rows, "LMP update (", ms);
+        if data.is_some() {
+            let (ms, _) = run_torch(args, "torch_lmp_update.py", &[flags, vec![("--augment", String::new())]].concat())?;
+            set_torch(&mut rows, "LMP update, data included", ms);
+        }
         let mults: Vec<String> = cfg.unet.dim_mults.iter().map(|m| m.to_string()).collect();
         let (ms, n) = run_torch(
             args,
@@ -290,7 +336,10 @@ fn run_torch(args: &NnBenchArgs, script: &str, flags: &[(&str, String)]) -> Resu
     let mut cmd = std::process::Command::new(&args.python);
     cmd.arg(&path).env("OMP_WAIT_POLICY", "PASSIVE");
     for (k, v) in flags {
-        cmd.arg(k).arg(v);
+        cmd.arg(k);
+        if !v.is_empty() {
+            cmd.arg(v);
+        }
     }
     let out = cmd.output().with_context(|| {
         format!(

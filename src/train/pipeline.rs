@@ -101,6 +101,50 @@ pub fn play_data(data_dir: &Path, ds: &Dataset, validation: bool) -> Result<Play
     Ok(PlayData::from_episodes(&eps))
 }
 
+/// The training episodes of the finished dataset in `data_dir`, checked against the networks'
+/// image size (`nn_name` names their config in the error).
+pub fn open_play_data(data_dir: &Path, nn: &NnConfig, nn_name: &str) -> Result<(Dataset, PlayData)> {
+    let ds = Dataset::open(data_dir)?;
+    if nn.obs == ObsMode::Rgb && ds.meta.static_size as usize != nn.image_size {
+        bail!(
+            "{}: images are {} px but the networks expect image_size = {} ({nn_name}); collect with collect.static_size = {}",
+            data_dir.display(),
+            ds.meta.static_size,
+            nn.image_size,
+            nn.image_size
+        );
+    }
+    let data = play_data(data_dir, &ds, false)?;
+    Ok((ds, data))
+}
+
+/// A sampler's Play-LMP batch as the networks' input tensors.
+pub fn lmp_tensors(b: crate::data::sampler::LmpBatch, nn: &NnConfig, dev: &Device) -> LmpBatch {
+    LmpBatch {
+        obs: obs_tensor(b.obs, b.b, b.t, nn, dev),
+        actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.t, 7]), dev),
+        goal: obs_tensor(b.goal, b.b, 1, nn, dev),
+        proprio: nn
+            .skill_decoder_proprio()
+            .then(|| Tensor::from_data(TensorData::new(b.proprio, [b.b, b.t, ROBOT_OBS_DIM]), dev)),
+    }
+}
+
+/// A sampler's DTAMP batch as the networks' input tensors (Δ scaled by Δ_max for the U-Net).
+pub fn dtamp_tensors(b: crate::data::sampler::DtampBatch, nn: &NnConfig, dev: &Device) -> DtampBatch {
+    let delta_max = nn.diffusion.delta_max as f32;
+    DtampBatch {
+        obs: obs_tensor(b.obs, b.b, b.h, nn, dev),
+        target: (nn.obs == ObsMode::Rgb)
+            .then(|| Tensor::from_data(TensorData::new(b.target, [b.b, b.h, 3, nn.image_size, nn.image_size]), dev)),
+        actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.h, b.action_dim]), dev),
+        delta: Some(Tensor::from_data(
+            TensorData::new(b.delta.iter().map(|&d| d as f32 / delta_max).collect::<Vec<f32>>(), [b.b]),
+            dev,
+        )),
+    }
+}
+
 /// Observation vectors of B × T frames as the networks' input tensor.
 pub fn obs_tensor(v: Vec<f32>, b: usize, t: usize, nn: &NnConfig, device: &Device) -> Obs {
     match nn.obs {
@@ -170,7 +214,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
             opts.show_progress,
         )?;
     }
-    let ds = Dataset::open(&data_dir)?;
+    let (ds, data) = open_play_data(&data_dir, &nn, &t.nn)?;
     if ds.meta.seed != cfg.collect.seed {
         eprintln!(
             "warning: {}: collected with play seed {}, not collect.seed = {}; runs compared with one another need the same dataset",
@@ -179,17 +223,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
             cfg.collect.seed
         );
     }
-    if nn.obs == ObsMode::Rgb && ds.meta.static_size as usize != nn.image_size {
-        bail!(
-            "{}: images are {} px but the networks expect image_size = {} ({}); collect with collect.static_size = {}",
-            data_dir.display(),
-            ds.meta.static_size,
-            nn.image_size,
-            t.nn,
-            nn.image_size
-        );
-    }
-    let data = Arc::new(play_data(&data_dir, &ds, false)?);
+    let data = Arc::new(data);
     seconds[0] = t0.elapsed().as_secs_f64();
     std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
     std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;
@@ -373,15 +407,7 @@ fn train_lmp(
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_lmp());
     let mut log = StageLog::new("lmp", steps, start, opts.show_progress);
     for step in start..steps {
-        let b = pf.next_batch();
-        let batch = LmpBatch {
-            obs: obs_tensor(b.obs, b.b, b.t, nn, &dev),
-            actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.t, 7]), &dev),
-            goal: obs_tensor(b.goal, b.b, 1, nn, &dev),
-            proprio: nn
-                .skill_decoder_proprio()
-                .then(|| Tensor::from_data(TensorData::new(b.proprio, [b.b, b.t, ROBOT_OBS_DIM]), &dev)),
-        };
+        let batch = lmp_tensors(pf.next_batch(), nn, &dev);
         let mut rng = step_rng(opts.seed, 1, step);
         crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 3, step)));
         let v = trainer.step(&batch, &mut rng).with_context(|| format!("LMP stage, update {step}"))?;
@@ -524,20 +550,8 @@ fn train_dtamp(
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_dtamp(&source));
     let gcbc = method == Method::Gcbc;
     let mut log = StageLog::new(if gcbc { "gcbc" } else { "dtamp" }, steps, start, opts.show_progress);
-    let delta_max = nn.diffusion.delta_max as f32;
     for step in start..steps {
-        let b = pf.next_batch();
-        let batch = DtampBatch {
-            obs: obs_tensor(b.obs, b.b, b.h, nn, &dev),
-            target: (nn.obs == ObsMode::Rgb).then(|| {
-                Tensor::from_data(TensorData::new(b.target, [b.b, b.h, 3, nn.image_size, nn.image_size]), &dev)
-            }),
-            actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.h, b.action_dim]), &dev),
-            delta: Some(Tensor::from_data(
-                TensorData::new(b.delta.iter().map(|&d| d as f32 / delta_max).collect::<Vec<f32>>(), [b.b]),
-                &dev,
-            )),
-        };
+        let batch = dtamp_tensors(pf.next_batch(), nn, &dev);
         let mut rng = step_rng(opts.seed, 2, step);
         crate::nn::device::manual_seed(rand::Rng::random(&mut step_rng(opts.seed, 4, step)));
         let v = if gcbc { trainer.step_gcbc(&batch, &mut rng) } else { trainer.step(&batch, &mut rng) }

@@ -8,6 +8,12 @@ PyTorch itself needs for exactly the work `dtamp bench nn` times (synthetic batc
 loading), so the two can be compared at equal configuration on the same machine.
 
     .native/venv/bin/python tools/bench/torch_lmp_update.py --layers 4 --threads 2
+
+With `--augment`, every update first augments a uint8 batch the way the reference's training loop
+does (dtamp-reference.md §4.5, torchvision on the main thread, before the update): per time slot one
+integer shift (nearest affine, zero fill) and one ColorJitter(brightness 0.1, contrast 0.1, hue 0.02)
+shared by the batch, one draw for the goals, then x ↦ 2x/255 − 1. This is the "data included" time
+(file reading still excluded). It needs torchvision (`pip install torchvision==0.24.0` in the venv).
 """
 
 import argparse
@@ -95,6 +101,26 @@ class Lmp(nn.Module):
         return nll + 0.001 * kl_bal
 
 
+def reference_augment(frames, max_shift):
+    """The reference's augmentation of a uint8 batch (B, T, 3, S, S) or (B, 3, S, S), in [-1, 1]."""
+    import torchvision.transforms as T
+    import torchvision.transforms.functional as TF
+
+    jitter = T.ColorJitter(brightness=0.1, contrast=0.1, hue=0.02)
+
+    def one_draw(x):
+        t = [int(v) for v in torch.randint(-max_shift, max_shift + 1, (2,))]
+        x = TF.affine(x, angle=0.0, translate=t, scale=1.0, shear=[0.0], interpolation=T.InterpolationMode.NEAREST,
+                      fill=0)
+        return jitter(x)
+
+    if frames.dim() == 5:
+        out = torch.stack([one_draw(frames[:, i]) for i in range(frames.shape[1])], 1)
+    else:
+        out = one_draw(frames)
+    return out.float() * (2 / 255) - 1
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--layers", type=int, default=4, help="recognition GRU layers (reference: 4)")
@@ -105,6 +131,7 @@ def main():
     ap.add_argument("--image", type=int, default=64)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--updates", type=int, default=5)
+    ap.add_argument("--augment", action="store_true", help="augment a uint8 batch before every update (§4.5)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -112,12 +139,18 @@ def main():
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     obs = torch.randn(a.batch, a.window, 3, a.image, a.image).clamp(-1, 1)
     goal = torch.randn(a.batch, 1, 3, a.image, a.image).clamp(-1, 1)
+    raw_obs = torch.randint(0, 256, obs.shape, dtype=torch.uint8)
+    raw_goal = torch.randint(0, 256, (a.batch, 3, a.image, a.image), dtype=torch.uint8)
+    max_shift = max(1, round(6 * a.image / 128))
     actions = torch.randn(a.batch, a.window, 7).tanh()
     actions[..., 6] = actions[..., 6].sign()
 
     def step():
+        o, g = obs, goal
+        if a.augment:
+            o, g = reference_augment(raw_obs, max_shift), reference_augment(raw_goal, max_shift)[:, None]
         opt.zero_grad()
-        model.loss(obs, actions, goal).backward()
+        model.loss(o, actions, g).backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
 
@@ -128,7 +161,8 @@ def main():
     ms = (time.perf_counter() - t0) * 1e3 / a.updates
     n = sum(p.numel() for p in model.parameters())
     print(f"PyTorch {torch.__version__} LMP update: {ms:.1f} ms (recognition {a.layers} layers × {a.hidden}, "
-          f"decoder {a.dec_hidden}, batch {a.batch}×{a.window}, {a.image} px, {a.threads} threads, {n} parameters)")
+          f"decoder {a.dec_hidden}, batch {a.batch}×{a.window}, {a.image} px, {a.threads} threads, {n} parameters"
+          f"{', reference augmentation included' if a.augment else ''})")
 
 
 if __name__ == "__main__":
