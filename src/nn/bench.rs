@@ -4,13 +4,13 @@
 //! `--torch`, next to our PyTorch re-implementations (`tools/bench/*.py`) run here at the same
 //! configuration, whose parameter counts are checked against ours.
 
+use crate::data::sampler::{ActionSource, Prefetcher, Sampler, SkillTable};
 use crate::nn::config::{NnConfig, ObsMode, SamplerKind};
 use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads, with_cpu_threads};
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
 use crate::nn::rng::gaussian_like;
-use crate::data::sampler::{ActionSource, Prefetcher, Sampler, SkillTable};
 use crate::sim::env::ROBOT_OBS_DIM;
 use crate::train::pipeline::{dtamp_tensors, lmp_tensors, open_play_data, sampler_config};
 use anyhow::{Context, Result};
@@ -178,12 +178,18 @@ fn bench_config(
         let skills = SkillTable::zeros(data.frames(), sc.lmp_min_len, sc.lmp_max_len, cfg.actor.act_dim);
         let source = if cfg.actor.act_dim == 7 { ActionSource::Raw } else { ActionSource::Skills(Arc::new(skills)) };
         let mut sampler = Sampler::new(Arc::clone(data), sc, 0)?;
-        let ms = time_ms(updates, || Ok(drop(sampler.next_dtamp(&source))))?;
-        row("… its data alone: one DTAMP batch sampled and augmented (rayon, no update running)".into(), ms, None);
-        let mut pf = Prefetcher::new(PREFETCH, move || sampler.next_dtamp(&source));
+        let src = source.clone();
+        let mut pf = Prefetcher::new(PREFETCH, move || sampler.next_dtamp(&src));
         let mut trainer = dtamp_trainer(Dtamp::new(cfg, &train));
         let ms = time_ms(updates, || trainer.step(&dtamp_tensors(pf.next_batch(), cfg, &train), &mut r).map(|_| ()))?;
         row(format!("DTAMP update, data included ({DATA_NOTE})"), ms, None);
+        drop((pf, trainer));
+        let mut sampler = Sampler::new(Arc::clone(data), sc, 1)?;
+        let ms = time_ms(updates, || {
+            let _batch = sampler.next_dtamp(&source);
+            Ok(())
+        })?;
+        row("… its data alone: one DTAMP batch sampled and augmented (rayon, no update running)".into(), ms, None);
     }
 
     let batch = lmp_batch(cfg, &train, &mut r);
@@ -195,13 +201,20 @@ fn bench_config(
     let lmp = trainer.model.valid();
     drop(trainer);
     if let Some(data) = &data {
-        let mut sampler = Sampler::new(Arc::clone(data), sampler_config(cfg, l.batch_size), 0)?;
-        let ms = time_ms(updates, || Ok(drop(sampler.next_lmp())))?;
-        row("… its data alone: one LMP batch sampled and augmented (rayon, no update running)".into(), ms, None);
+        let sc = sampler_config(cfg, l.batch_size);
+        let mut sampler = Sampler::new(Arc::clone(data), sc, 0)?;
         let mut pf = Prefetcher::new(PREFETCH, move || sampler.next_lmp());
         let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps);
-        let ms = time_ms(updates, || trainer.step(&lmp_tensors(pf.next_batch(), cfg, &train), &mut r).map(|_| ()))?;
-        row(format!("LMP update, data included ({DATA_NOTE})"), ms, None);
+        let data_ms =
+            time_ms(updates, || trainer.step(&lmp_tensors(pf.next_batch(), cfg, &train), &mut r).map(|_| ()))?;
+        row(format!("LMP update, data included ({DATA_NOTE})"), data_ms, None);
+        drop((pf, trainer));
+        let mut sampler = Sampler::new(Arc::clone(data), sc, 1)?;
+        let data_ms = time_ms(updates, || {
+            let _batch = sampler.next_lmp();
+            Ok(())
+        })?;
+        row("… its data alone: one LMP batch sampled and augmented (rayon, no update running)".into(), data_ms, None);
     }
     let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps).with_burn_adam(cfg.dtamp.adam_eps);
     let burn_ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
@@ -271,8 +284,10 @@ fn bench_config(
         check_params("LMP", n, lmp_params)?;
         set_torch(&mut rows, "LMP update (", ms);
         if data.is_some() {
-            let (ms, _) = run_torch(args, "torch_lmp_update.py", &[flags, vec![("--augment", String::new())]].concat())?;
-            set_torch(&mut rows, "LMP update, data included", ms);
+            match run_torch(args, "torch_lmp_update.py", &[flags, vec![("--augment", String::new())]].concat()) {
+                Ok((ms, _)) => set_torch(&mut rows, "LMP update, data included", ms),
+                Err(e) => eprintln!("[bench nn] {label}: no PyTorch time with augmentation: {e:#}"),
+            }
         }
         let mults: Vec<String> = cfg.unet.dim_mults.iter().map(|m| m.to_string()).collect();
         let (ms, n) = run_torch(

@@ -103,8 +103,11 @@ class Lmp(nn.Module):
 
 def reference_augment(frames, max_shift):
     """The reference's augmentation of a uint8 batch (B, T, 3, S, S) or (B, 3, S, S), in [-1, 1]."""
-    import torchvision.transforms as T
-    import torchvision.transforms.functional as TF
+    try:
+        import torchvision.transforms as T
+        import torchvision.transforms.functional as TF
+    except ImportError:
+        raise SystemExit("--augment needs torchvision: <venv>/bin/pip install torchvision==0.24.0")
 
     jitter = T.ColorJitter(brightness=0.1, contrast=0.1, hue=0.02)
 
