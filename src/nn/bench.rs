@@ -200,6 +200,10 @@ fn bench_config(
     row(format!("LMP update (batch {}×{}, decoder GRU {})", l.batch_size, l.window, l.decoder_hidden), ms, authors[1]);
     let lmp = trainer.model.valid();
     drop(trainer);
+    let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps).with_burn_adam(cfg.dtamp.adam_eps);
+    let burn_ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
+    row(format!("… the same with Burn's Adam instead of nn::adam ({:+.0} ms)", burn_ms - ms), burn_ms, None);
+    drop(trainer);
     if let Some(data) = &data {
         let sc = sampler_config(cfg, l.batch_size);
         let mut sampler = Sampler::new(Arc::clone(data), sc, 0)?;
@@ -216,10 +220,6 @@ fn bench_config(
         })?;
         row("… its data alone: one LMP batch sampled and augmented (rayon, no update running)".into(), data_ms, None);
     }
-    let mut trainer = lmp_trainer(Lmp::new(cfg, &train), cfg.dtamp.adam_eps).with_burn_adam(cfg.dtamp.adam_eps);
-    let burn_ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
-    row(format!("… the same with Burn's Adam instead of nn::adam ({:+.0} ms)", burn_ms - ms), burn_ms, None);
-    drop(trainer);
 
     let device = spec.device();
     let frames = random_obs(cfg, 2, 1, &device, &mut r);
