@@ -126,19 +126,22 @@ pub fn augment_chw(src: &[u8], size: usize, d: &Draw, scratch: &mut [u8], out: &
                 let lut = affine_lut(d.contrast, (1.0 - d.contrast) * mean);
                 scratch[..3 * px].iter_mut().for_each(|v| *v = lut[*v as usize]);
             }
-            2 if d.hue != 0.0 => {
-                for p in scratch[..3 * px].chunks_exact_mut(3) {
-                    let (h, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
-                    let (r, g, b) = hsv_to_rgb((h + d.hue).rem_euclid(1.0), s, v);
-                    p[0] = r;
-                    p[1] = g;
-                    p[2] = b;
-                }
-            }
+            2 if d.hue != 0.0 => shift_hue(&mut scratch[..3 * px], d.hue),
             _ => {}
         }
     }
     normalize_chw(scratch, size, out);
+}
+
+/// Rotates the hue of every RGB pixel by `hue` turns (torchvision's `adjust_hue`, through HSV).
+fn shift_hue(pixels: &mut [u8], hue: f32) {
+    for p in pixels.chunks_exact_mut(3) {
+        let (h, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
+        let (r, g, b) = hsv_to_rgb((h + hue).rem_euclid(1.0), s, v);
+        p[0] = r;
+        p[1] = g;
+        p[2] = b;
+    }
 }
 
 fn rgb_to_hsv(r: u8, g: u8, b: u8) -> (f32, f32, f32) {
@@ -272,15 +275,7 @@ mod tests {
                         *v = (d.contrast * *v as f32 + (1.0 - d.contrast) * mean).round().clamp(0.0, 255.0) as u8;
                     }
                 }
-                2 if d.hue != 0.0 => {
-                    for p in scratch.chunks_mut(3) {
-                        let (h, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
-                        let (r, g, b) = hsv_to_rgb((h + d.hue).rem_euclid(1.0), s, v);
-                        p[0] = r;
-                        p[1] = g;
-                        p[2] = b;
-                    }
-                }
+                2 if d.hue != 0.0 => shift_hue(scratch, d.hue),
                 _ => {}
             }
         }
