@@ -4,7 +4,8 @@
 //! `--torch`, next to our PyTorch re-implementations (`tools/bench/*.py`) run here at the same
 //! configuration, whose parameter counts are checked against ours.
 
-use crate::data::sampler::{ActionSource, Prefetcher, Sampler, SkillTable};
+use crate::data::sampler::{ActionSource, PlayData, Prefetcher, Sampler, SkillTable};
+use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, ObsMode, SamplerKind};
 use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads, with_cpu_threads};
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
@@ -12,7 +13,7 @@ use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::perception::Obs;
 use crate::nn::rng::gaussian_like;
 use crate::sim::env::ROBOT_OBS_DIM;
-use crate::train::pipeline::{dtamp_tensors, lmp_tensors, open_play_data, sampler_config};
+use crate::train::pipeline::{dtamp_tensors, lmp_tensors, play_data, sampler_config};
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::prelude::*;
@@ -76,6 +77,12 @@ pub struct NnBenchArgs {
 /// Batches the data-included rows keep ready (the CPU default's `train.prefetch`).
 const PREFETCH: usize = 3;
 const DATA_NOTE: &str = "sampled from --dataset, augmented on the prefetch thread";
+
+/// `--dataset`'s training episodes, loaded once for every config, and their image size.
+struct BenchData {
+    size: usize,
+    data: Arc<PlayData>,
+}
 
 /// One measured row.
 #[derive(Debug, Clone)]
@@ -146,16 +153,15 @@ fn bench_config(
     updates: usize,
     args: &NnBenchArgs,
     authors: [Option<f64>; 4],
+    dataset: Option<&BenchData>,
 ) -> Result<Vec<BenchRow>> {
-    let data = match &args.dataset {
-        Some(dir) if cfg.obs == ObsMode::Rgb => match open_play_data(dir, cfg, label) {
-            Ok((_, d)) => Some(Arc::new(d)),
-            Err(e) => {
-                eprintln!("[bench nn] {label}: no data-included rows: {e:#}");
-                None
-            }
-        },
-        _ => None,
+    let data = match dataset {
+        Some(d) if cfg.obs == ObsMode::Rgb && d.size == cfg.image_size => Some(Arc::clone(&d.data)),
+        Some(d) => {
+            eprintln!("[bench nn] {label}: no data-included rows (--dataset has {} px images)", d.size);
+            None
+        }
+        None => None,
     };
     let mut rows = vec![];
     let mut row = |what: String, ours_ms: f64, authors_ms: Option<f64>| {
@@ -402,7 +408,16 @@ pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
     };
     let cpu_cfg = load(&args.config, NnConfig::cpu)?;
     let cpu_args = NnBenchArgs { torch: false, ..args.clone() };
-    let mut rows = bench_config(&cpu_cfg, "cpu.toml", &spec, args.updates, &cpu_args, [None; 4])?;
+    let dataset = match &args.dataset {
+        Some(dir) => {
+            let ds = Dataset::open(dir)?;
+            let data = Arc::new(play_data(dir, &ds, false)?);
+            Some(BenchData { size: ds.meta.static_size as usize, data })
+        }
+        None => None,
+    };
+    let dataset = dataset.as_ref();
+    let mut rows = bench_config(&cpu_cfg, "cpu.toml", &spec, args.updates, &cpu_args, [None; 4], dataset)?;
     rows.extend(bench_config(
         &load(&args.reduced_config, NnConfig::reduced)?,
         "reduced.toml",
@@ -410,6 +425,7 @@ pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
         args.updates,
         args,
         [Some(1180.0), Some(270.0), Some(1800.0), Some(4.3)],
+        dataset,
     )?);
     if !args.skip_paper {
         let paper_cfg = load(&args.paper_config, NnConfig::paper)?;
@@ -420,6 +436,7 @@ pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
             args.paper_updates,
             args,
             [Some(7200.0), Some(4100.0), Some(16000.0), Some(13.5)],
+            dataset,
         )?);
     }
     let omp_wait_policy = std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "unset".into());

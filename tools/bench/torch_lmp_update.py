@@ -101,8 +101,9 @@ class Lmp(nn.Module):
         return nll + 0.001 * kl_bal
 
 
-def reference_augment(frames, max_shift):
-    """The reference's augmentation of a uint8 batch (B, T, 3, S, S) or (B, 3, S, S), in [-1, 1]."""
+def reference_augment(max_shift):
+    """The reference's augmentation as a function of a uint8 batch (B, T, 3, S, S) or (B, 3, S, S),
+    returning it in [-1, 1]."""
     try:
         import torchvision.transforms as T
         import torchvision.transforms.functional as TF
@@ -117,11 +118,14 @@ def reference_augment(frames, max_shift):
                       fill=0)
         return jitter(x)
 
-    if frames.dim() == 5:
-        out = torch.stack([one_draw(frames[:, i]) for i in range(frames.shape[1])], 1)
-    else:
-        out = one_draw(frames)
-    return out.float() * (2 / 255) - 1
+    def augment(frames):
+        if frames.dim() == 5:
+            out = torch.stack([one_draw(frames[:, i]) for i in range(frames.shape[1])], 1)
+        else:
+            out = one_draw(frames)
+        return out.float() * (2 / 255) - 1
+
+    return augment
 
 
 def main():
@@ -144,14 +148,14 @@ def main():
     goal = torch.randn(a.batch, 1, 3, a.image, a.image).clamp(-1, 1)
     raw_obs = torch.randint(0, 256, obs.shape, dtype=torch.uint8)
     raw_goal = torch.randint(0, 256, (a.batch, 3, a.image, a.image), dtype=torch.uint8)
-    max_shift = max(1, round(6 * a.image / 128))
+    augment = reference_augment(max(1, round(6 * a.image / 128))) if a.augment else None
     actions = torch.randn(a.batch, a.window, 7).tanh()
     actions[..., 6] = actions[..., 6].sign()
 
     def step():
         o, g = obs, goal
-        if a.augment:
-            o, g = reference_augment(raw_obs, max_shift), reference_augment(raw_goal, max_shift)[:, None]
+        if augment:
+            o, g = augment(raw_obs), augment(raw_goal)[:, None]
         opt.zero_grad()
         model.loss(o, actions, g).backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
