@@ -236,6 +236,11 @@ pub struct TrainArgs {
     /// (sets sim.random_action_prob; the dataset and the run get a -p<prob> suffix).
     #[arg(long)]
     pub random_action_prob: Option<f64>,
+    /// Borrow the finished Play-LMP stage (checkpoint, skill labels, loss rows) of this run folder
+    /// instead of training it: ablations of one seed share one pretraining. Refused unless that run
+    /// trained the same networks, LMP updates, dataset and seed.
+    #[arg(long, value_name = "RUN_DIR")]
+    pub lmp_from: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -393,6 +398,9 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
     if a.seeds == 0 {
         anyhow::bail!("--seeds must be ≥ 1");
     }
+    if a.seeds > 1 && a.lmp_from.is_some() {
+        anyhow::bail!("--lmp-from borrows one run's stage: it cannot be combined with --seeds {}", a.seeds);
+    }
     let spec: crate::nn::device::DeviceSpec = a.device.parse()?;
     crate::train::pipeline::nn_config(&cfg)?;
     let opts = crate::train::pipeline::TrainOpts {
@@ -401,6 +409,7 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
         device: spec.device(),
         steps: a.steps,
         resume: a.resume,
+        lmp_from: a.lmp_from.clone(),
         show_progress: true,
     };
     if a.seeds == 1 {

@@ -30,6 +30,7 @@ fn opts(root: &Path, steps: Option<usize>, resume: bool) -> TrainOpts {
         device: dtamp::nn::device::DeviceSpec::Cpu.device(),
         steps,
         resume,
+        lmp_from: None,
         show_progress: false,
     }
 }
@@ -341,8 +342,35 @@ fn every_method_trains_and_evaluates_end_to_end() {
     for (method, agent) in expect {
         cfg.train.method = method;
         cfg.train.run = method.name().into();
-        let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
+        // DTAMP−GCIL borrows the LMP stage of the DTAMP−Recon run (`--lmp-from`): same seed and networks.
+        let borrow = (method == Method::DtampNoGcil).then(|| root.join("runs/dtamp_no_recon"));
+        let s = calvin_train(&cfg, &TrainOpts { lmp_from: borrow.clone(), ..opts(&root, None, false) }).unwrap();
         let run = &s.run_dir;
+        if let Some(src) = &borrow {
+            let ckpt = format!("checkpoints/lmp/step_{:08}/model.bpk", cfg.train.lmp_steps);
+            let bytes = |p: &Path| std::fs::read(p).unwrap();
+            assert_eq!(bytes(&run.join(&ckpt)), bytes(&src.join(&ckpt)), "the borrowed LMP is the source's");
+            let data = Path::new(&cfg.train.dataset);
+            assert_eq!(bytes(&data.join("skills-dtamp_no_gcil.bin")), bytes(&data.join("skills-dtamp_no_recon.bin")));
+            let record = std::fs::read_to_string(run.join("run.json")).unwrap();
+            assert!(record.contains("dtamp_no_recon") && record.contains("\"seed\": 3"), "{record}");
+            let lmp_rows = |p: &Path| {
+                let m = std::fs::read_to_string(p.join("metrics.jsonl")).unwrap();
+                m.lines().filter(|l| l.contains("\"stage\":\"lmp\"")).map(String::from).collect::<Vec<_>>()
+            };
+            assert_eq!(lmp_rows(run), lmp_rows(src), "the LMP loss rows come along");
+            // Refused: another seed, or other LMP updates, than the source trained with.
+            for (i, (what, seed, lmp_steps)) in
+                [("seed", 4, cfg.train.lmp_steps), ("train.lmp_steps", 3, 7)].into_iter().enumerate()
+            {
+                let mut c = cfg.clone();
+                c.train.lmp_steps = lmp_steps;
+                c.train.run = format!("refused-{i}");
+                let o = TrainOpts { lmp_from: borrow.clone(), seed, ..opts(&root, None, false) };
+                let err = format!("{:#}", calvin_train(&c, &o).unwrap_err());
+                assert!(err.contains(what) && err.contains("dtamp_no_recon"), "{err}");
+            }
+        }
         assert_eq!(s.lmp_first_last.is_some(), method.uses_lmp(), "{agent}: the LMP stage");
         assert_eq!(s.dtamp_first_last.is_some(), method.trains_dtamp(), "{agent}: the DTAMP stage");
         assert_eq!(run.join("checkpoints/lmp").exists(), method.uses_lmp(), "{agent}");

@@ -24,6 +24,7 @@ fn every_loss_term_decreases() {
         device: dtamp::nn::device::DeviceSpec::Cpu.device(),
         steps: None,
         resume: false,
+        lmp_from: None,
         show_progress: false,
     };
     let s = calvin_train(&cfg, &opts).unwrap();

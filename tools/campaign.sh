@@ -6,6 +6,8 @@
 #   tools/campaign.sh --list     # say what is kept and what is missing
 #   tools/campaign.sh RUN…       # only these runs of the plan (e.g. default-gcbc-p0.3)
 # Every run is also evaluated on the reference's per-task one-task pairs (eval-pairs-pertask/).
+# The −Recon and −GCIL ablations borrow the Play-LMP stage of a finished run of their seed when one is
+# in runs/ (`calvin-train --lmp-from`), which saves its ≈ 30 min pretraining and ≈ 25 min labelling.
 # Each training run takes its stage times from the CPU default (GCBC ≈ 15 min with its evaluation,
 # DTAMP−LMP ≈ 65 min, DTAMP and its ablations ≈ 2 h each); the dataset is collected first when missing (≈ 6 min).
 set -euo pipefail
@@ -42,6 +44,7 @@ if [ "${1:-}" = "--list" ]; then
 fi
 
 [ -x "$bin" ] || { echo "$bin: not built (cargo build --release)" >&2; exit 1; }
+lmp_steps="$(sed -n 's/^lmp_steps *= *\([0-9]*\).*/\1/p' configs/default.toml)"
 only=" $* "
 for want in "$@"; do
   printf '%s\n' "${plan[@]}" | grep -q "^$want|" || { echo "$want: not a run of the plan (--list)" >&2; exit 2; }
@@ -53,9 +56,17 @@ for entry in "${plan[@]}"; do
   seed="$(sed -n 's/.*--seed \([0-9]*\).*/\1/p' <<<"$args")"
   resume=()
   [ -d "runs/$run/checkpoints" ] && resume=(--resume)
-  echo "== $run: calvin-train $args"
+  # The ablations share the Play-LMP stage of a finished DTAMP-family run of their seed (--lmp-from).
+  borrow=()
+  if [[ "$args" == *"--method dtamp_no_"[rg]* ]]; then
+    for src in "default-s$seed" "default-dtamp_no_recon-s$seed" "default-dtamp_no_gcil-s$seed"; do
+      [ "$src" != "$run" ] && [ -d "runs/$src/checkpoints/lmp/step_$(printf %08d "$lmp_steps")" ] &&
+        { borrow=(--lmp-from "runs/$src"); break; }
+    done
+  fi
+  echo "== $run: calvin-train $args ${resume[*]} ${borrow[*]}"
   # shellcheck disable=SC2086 # $args is a list of words
-  "$bin" calvin-train $args "${resume[@]}"
+  "$bin" calvin-train $args "${resume[@]}" "${borrow[@]}"
   for agent in $agents; do
     echo "== $run: evaluate --agent $agent"
     "$bin" evaluate --run "runs/$run" --agent "$agent" --seed "$seed"

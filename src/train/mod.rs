@@ -1,5 +1,6 @@
 //! Training: stages, checkpoints, metrics.
 
+pub mod borrow;
 pub mod checkpoint;
 pub mod codes;
 pub mod metrics;

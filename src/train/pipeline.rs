@@ -44,6 +44,9 @@ pub struct TrainOpts {
     /// Overrides `train.dtamp_steps`.
     pub steps: Option<usize>,
     pub resume: bool,
+    /// `--lmp-from`: borrow the finished Play-LMP stage (checkpoint and skill labels) of this run
+    /// instead of training it ([`crate::train::borrow`]).
+    pub lmp_from: Option<PathBuf>,
     pub show_progress: bool,
 }
 
@@ -229,11 +232,28 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;
     // The state normaliser of the training frames (state mode's input scaling, needed to act).
     std::fs::write(run_dir.join(STATE_NORMALIZER_FILE), serde_json::to_string(&data.state_normalizer())?)?;
+    // A borrowed LMP stage is taken when the run has none of its own yet (a resumed run may have it).
+    let borrowed = match &opts.lmp_from {
+        Some(src) if checkpoint::latest_valid(&run_dir.join("checkpoints/lmp"), |_| {}).is_none() => {
+            if !method.uses_lmp() {
+                bail!("--lmp-from: method {} trains no Play-LMP stage", method.name());
+            }
+            super::borrow::borrow_lmp(src, &run_dir, cfg, opts.seed)?;
+            true
+        }
+        _ => false,
+    };
+    super::borrow::write_run_record(&run_dir, opts.seed, cfg, opts.lmp_from.as_deref())?;
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
 
-    // 2. Play-LMP pretraining.
+    // 2. Play-LMP pretraining (a borrowed, finished stage is loaded as a resumed one).
     let t1 = Instant::now();
-    let lmp = if method.uses_lmp() { Some(train_lmp(cfg, &nn, &data, &run_dir, opts, &mut metrics)?) } else { None };
+    let resume_lmp = opts.resume || borrowed;
+    let lmp = if method.uses_lmp() {
+        Some(train_lmp(cfg, &nn, &data, &run_dir, opts, resume_lmp, &mut metrics)?)
+    } else {
+        None
+    };
     seconds[1] = t1.elapsed().as_secs_f64();
     let lmp_fl = lmp.as_ref().map(|(_, fl)| *fl);
 
@@ -243,7 +263,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         Some((lmp, _)) if method.trains_dtamp() => {
             let skills_path = data_dir.join(format!("skills-{}.bin", t.run));
             let skills = match load_skills(&skills_path, data.frames()) {
-                Some(s) if opts.resume => s,
+                Some(s) if resume_lmp => s,
                 _ => {
                     let s = label_skills(lmp, &nn, &data, t.label_batch, opts)?;
                     save_skills(&skills_path, &s)?;
@@ -384,6 +404,7 @@ fn train_lmp(
     data: &Arc<PlayData>,
     run_dir: &Path,
     opts: &TrainOpts,
+    resume: bool,
     metrics: &mut MetricsLog,
 ) -> Result<(Lmp, (f64, f64))> {
     let steps = cfg.train.lmp_steps;
@@ -392,7 +413,7 @@ fn train_lmp(
     crate::nn::device::manual_seed(opts.seed ^ 0x1);
     let mut trainer = lmp_trainer(Lmp::new(nn, &dev), nn.dtamp.adam_eps);
     let mut start = 0;
-    if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
+    if let Some((step, tr)) = resume_point(&ckpt_dir, resume, |p| {
         let model = checkpoint::load_model(Lmp::new(nn, &dev), p)?;
         let mut tr = lmp_trainer(model, nn.dtamp.adam_eps).load_optimizer(&p.join("optim.bpk"))?;
         tr.updates = 0;
