@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Copies the small, reproducible outputs of finished runs into assets/results/<run>/ so that they
 # survive the machine: every evaluation report (report.json holds the per-rollout records that
-# `dtamp compare` needs, report.md the summary), the run's config.toml, nn.toml, timing.json and
+# `dtamp compare` needs, report.md the summary), the run's config.toml, nn.toml, run.json (seed, borrowed LMP stage), timing.json and
 # metrics.jsonl, and a provenance line (the code's commit: $DTAMP_COMMIT when the run's binary was
 # built from another commit than HEAD; date; host). Checkpoints and data stay behind.
 #   tools/keep_results.sh runs/default-gcbc-s0 runs/default-gcbc-s1 …
@@ -13,7 +13,7 @@ for run in "$@"; do
   [ -f "$run/config.toml" ] || { echo "$run: not a run folder (no config.toml)" >&2; exit 1; }
   dest="$root/assets/results/$(basename "$run")"
   mkdir -p "$dest"
-  for f in config.toml nn.toml timing.json metrics.jsonl; do
+  for f in config.toml nn.toml run.json timing.json metrics.jsonl; do
     [ -f "$run/$f" ] && cp "$run/$f" "$dest/$f"
   done
   n=0
