@@ -162,6 +162,9 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let ck = root2.join("runs/tiny/checkpoints/dtamp/step_00000010/model.bpk");
     let len = std::fs::metadata(&ck).unwrap().len();
     std::fs::write(&ck, vec![0u8; len as usize / 2]).unwrap();
+    // Resuming under another seed than the run's (its run.json) is refused.
+    let err = format!("{:#}", calvin_train(&cfg2, &TrainOpts { seed: 4, ..opts(&root2, Some(16), true) }).unwrap_err());
+    assert!(err.contains("run.json") && err.contains("--seed 3"), "{err}");
     let s2 = calvin_train(&cfg2, &opts(&root2, Some(16), true)).unwrap();
     // Compare the weights through the networks' outputs (burnpack files also hold random parameter
     // ids, so their bytes differ).

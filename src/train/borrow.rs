@@ -5,7 +5,7 @@
 //! of one seed (DTAMP, −Recon, −GCIL) can share one: the DTAMP stage reseeds libtorch and draws its
 //! batches from its own (seed, stage, step) generators, so a run on a borrowed stage trains exactly as it
 //! would after its own. Borrowing is refused unless the source's LMP stage is finished and was trained
-//! with the same networks, updates, dataset and seed; what was borrowed is recorded in `run.json`.
+//! with the same networks, updates, dataset and seed; what was borrowed is recorded in the run's `run.json` ([`super::record`]).
 
 use super::checkpoint;
 use super::pipeline::NN_CONFIG_FILE;
@@ -13,21 +13,6 @@ use crate::config::Config;
 use crate::eval::report::atomic_write;
 use anyhow::{Context, Result, bail};
 use std::path::Path;
-
-/// The run's record of how it was started (`runs/<run>/run.json`).
-pub const RUN_RECORD_FILE: &str = "run.json";
-
-/// Writes `run.json`: the training seed, the method and the borrowed LMP stage, if any.
-pub fn write_run_record(run_dir: &Path, seed: u64, cfg: &Config, lmp_from: Option<&Path>) -> Result<()> {
-    let record = serde_json::json!({
-        "seed": seed,
-        "method": cfg.train.method.name(),
-        "dataset": cfg.train.dataset,
-        "lmp_from": lmp_from.map(|p| p.display().to_string()),
-    });
-    let path = run_dir.join(RUN_RECORD_FILE);
-    atomic_write(&path, serde_json::to_string_pretty(&record)?.as_bytes())
-}
 
 /// Copies the finished LMP checkpoint of run `src` into `run_dir/checkpoints/lmp/`, its skill labels
 /// (`<dataset>/skills-<src>.bin`) to `<dataset>/skills-<run>.bin` and its LMP metrics rows into
@@ -95,19 +80,15 @@ fn check_source(src: &Path, cfg: &Config, seed: u64) -> Result<()> {
             bail!("--lmp-from {}: {field} = {theirs:?} there, {ours:?} here", src_cfg_path.display());
         }
     }
-    let record = src.join(RUN_RECORD_FILE);
-    match std::fs::read_to_string(&record) {
-        Ok(text) => {
-            let v: serde_json::Value =
-                serde_json::from_str(&text).with_context(|| format!("--lmp-from: parsing {}", record.display()))?;
-            let theirs = v["seed"].as_u64();
-            if theirs != Some(seed) {
-                bail!("--lmp-from {}: seed = {theirs:?} there, --seed {seed} here", record.display());
-            }
-        }
-        Err(_) => eprintln!(
+    match super::record::recorded_seed(src)? {
+        Some(theirs) if theirs != seed => bail!(
+            "--lmp-from {}: seed = {theirs} there, --seed {seed} here",
+            src.join(super::record::RUN_RECORD_FILE).display()
+        ),
+        Some(_) => {}
+        None => eprintln!(
             "warning: {} is missing (a run from before run records): its seed cannot be checked, --seed {seed} is trusted",
-            record.display()
+            src.join(super::record::RUN_RECORD_FILE).display()
         ),
     }
     Ok(())

@@ -6,4 +6,5 @@ pub mod codes;
 pub mod metrics;
 pub mod pipeline;
 pub mod probe;
+pub mod record;
 pub mod run;

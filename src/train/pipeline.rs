@@ -194,7 +194,9 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let method = t.method;
     let nn = method.networks(&nn_config(cfg)?);
     let run_dir = opts.out.join(&t.run);
-    if !opts.resume {
+    if opts.resume {
+        super::record::check_resume_seed(&run_dir, opts.seed)?;
+    } else {
         refuse_trained_run(&run_dir)?;
     }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
@@ -243,7 +245,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         }
         _ => false,
     };
-    super::borrow::write_run_record(&run_dir, opts.seed, cfg, opts.lmp_from.as_deref())?;
+    super::record::write(&run_dir, opts.seed, cfg, opts.lmp_from.as_deref())?;
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
 
     // 2. Play-LMP pretraining (a borrowed, finished stage is loaded as a resumed one).
