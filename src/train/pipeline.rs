@@ -200,6 +200,18 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         refuse_trained_run(&run_dir)?;
     }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    // A borrowed LMP stage is checked and taken first (before the data loads), when the run has none of
+    // its own yet (a resumed run may have it).
+    let borrowed = match &opts.lmp_from {
+        Some(src) if checkpoint::latest_valid(&run_dir.join("checkpoints/lmp"), |_| {}).is_none() => {
+            if !method.uses_lmp() {
+                bail!("--lmp-from: method {} trains no Play-LMP stage", method.name());
+            }
+            super::borrow::borrow_lmp(src, &run_dir, cfg, opts.seed)?;
+            true
+        }
+        _ => false,
+    };
     let mut seconds = [0.0; 6];
 
     // 1. Data.
@@ -234,17 +246,6 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;
     // The state normaliser of the training frames (state mode's input scaling, needed to act).
     std::fs::write(run_dir.join(STATE_NORMALIZER_FILE), serde_json::to_string(&data.state_normalizer())?)?;
-    // A borrowed LMP stage is taken when the run has none of its own yet (a resumed run may have it).
-    let borrowed = match &opts.lmp_from {
-        Some(src) if checkpoint::latest_valid(&run_dir.join("checkpoints/lmp"), |_| {}).is_none() => {
-            if !method.uses_lmp() {
-                bail!("--lmp-from: method {} trains no Play-LMP stage", method.name());
-            }
-            super::borrow::borrow_lmp(src, &run_dir, cfg, opts.seed)?;
-            true
-        }
-        _ => false,
-    };
     super::record::write(&run_dir, opts.seed, cfg, opts.lmp_from.as_deref())?;
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
 
