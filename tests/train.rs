@@ -182,29 +182,48 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let a = out(run.join("checkpoints/dtamp/step_00000016/model.bpk"));
     let b = out(s2.run_dir.join("checkpoints/dtamp/step_00000016/model.bpk"));
     assert_eq!(a, b, "resumed weights are identical to the uninterrupted run's");
-    // Losses at the logged steps agree exactly too.
-    let tail = |p: &Path| {
-        std::fs::read_to_string(p)
-            .unwrap()
-            .lines()
-            .rfind(|l| l.contains("\"step\":16") && l.contains("dtamp"))
-            .unwrap()
-            .to_string()
+    // Losses at the logged steps agree exactly too (not the rows' times and waits), and the resumed
+    // run logged each step once: the interrupted segment's rows after its update-5 checkpoint went.
+    let rows = |p: &Path| {
+        let text = std::fs::read_to_string(p.join("metrics.jsonl")).unwrap();
+        text.lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                let m = v.as_object_mut().unwrap();
+                assert!(m.remove(dtamp::train::metrics::TIME_KEY).is_some(), "every row has its time: {l}");
+                m.remove("wait_fraction");
+                v
+            })
+            .collect::<Vec<_>>()
     };
-    let (la, lb) = (tail(&run.join("metrics.jsonl")), tail(&s2.run_dir.join("metrics.jsonl")));
-    assert_eq!(la.split("\"wait").next(), lb.split("\"wait").next());
+    let (ra, rb) = (rows(run), rows(&s2.run_dir));
+    let steps_of =
+        |r: &[serde_json::Value]| r.iter().map(|v| (v["stage"].clone(), v["step"].clone())).collect::<Vec<_>>();
+    assert_eq!(steps_of(&ra), steps_of(&rb), "the same logged steps, once each");
+    let dtamp_16 =
+        |r: &[serde_json::Value]| r.iter().find(|v| v["stage"] == "dtamp" && v["step"] == 16).unwrap().clone();
+    assert_eq!(dtamp_16(&ra), dtamp_16(&rb));
     // The planner stage of the interrupted run (on the step-10 encoders) was discarded and re-run on
     // the resumed encoders: its losses equal the uninterrupted run's.
-    let planner_tail = |p: &Path| {
-        let step = format!("\"step\":{planner_steps}");
-        std::fs::read_to_string(p)
-            .unwrap()
-            .lines()
-            .rfind(|l| l.contains(&step) && l.contains("planner"))
-            .unwrap()
-            .to_string()
+    let planner_last = |r: &[serde_json::Value]| {
+        r.iter().find(|v| v["stage"] == "planner" && v["step"] == planner_steps as u64).unwrap().clone()
     };
-    assert_eq!(planner_tail(&run.join("metrics.jsonl")), planner_tail(&s2.run_dir.join("metrics.jsonl")));
+    assert_eq!(planner_last(&ra), planner_last(&rb));
+    // Resuming the finished run trains nothing and loses nothing: the losses its summary names come
+    // from the rows and the stage times go on from timing.json (three segments now).
+    let s3 = calvin_train(&cfg2, &opts(&root2, Some(16), true)).unwrap();
+    assert_eq!(
+        (s3.lmp_first_last, s3.dtamp_first_last, s3.planner_first_last),
+        (s2.lmp_first_last, s2.dtamp_first_last, s2.planner_first_last)
+    );
+    assert!(s3.dtamp_first_last.unwrap().0.is_finite());
+    // Data and evaluation ran again (added); labels were reused; the trained stages keep their rows'
+    // times (the last row is written just before the stage's last checkpoint).
+    let (a, b) = (s2.seconds, s3.seconds);
+    assert!(b[0] > a[0] && b[5] > a[5] && b[2] >= a[2] && a[2] > 0.0, "{a:?} then {b:?}");
+    assert!([1, 3, 4].iter().all(|&i| b[i] >= 0.5 * a[i] && b[i] > 0.0), "{a:?} then {b:?}");
+    let timing = std::fs::read_to_string(s3.run_dir.join("timing.json")).unwrap();
+    assert!(timing.contains("\"segments\": 3"), "{timing}");
     // Starting afresh (no --resume) in that trained run's folder is refused and touches nothing.
     let before = std::fs::read(s2.run_dir.join("metrics.jsonl")).unwrap();
     let mut other = cfg2.clone();

@@ -8,3 +8,4 @@ pub mod pipeline;
 pub mod probe;
 pub mod record;
 pub mod run;
+pub mod timing;

@@ -10,7 +10,8 @@
 //! draws of an uninterrupted one.
 
 use super::checkpoint;
-use super::metrics::{MetricsLog, plot_losses};
+use super::metrics::{MetricsLog, StagePast, TIME_KEY, plot_losses};
+use super::timing::{Part, Timing};
 use crate::config::{Config, Method};
 use crate::data::augment::AugmentConfig;
 use crate::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
@@ -54,13 +55,14 @@ pub struct TrainOpts {
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
     pub run_dir: PathBuf,
-    /// First and last total loss of the Play-LMP stage (`None` when the method skips it).
+    /// First and last logged total loss of the Play-LMP stage (`None` when the method skips it), over
+    /// every segment of a resumed run.
     pub lmp_first_last: Option<(f64, f64)>,
-    /// First and last total loss of the DTAMP (or GCBC) stage (`None` for Play-LMP).
+    /// First and last logged total loss of the DTAMP (or GCBC) stage (`None` for Play-LMP).
     pub dtamp_first_last: Option<(f64, f64)>,
-    /// First and last diffusion loss of the planner-only stage (`None` when it did not run).
+    /// First and last logged diffusion loss of the planner-only stage (`None` when it did not run).
     pub planner_first_last: Option<(f64, f64)>,
-    /// Data, LMP, labelling, DTAMP, planner-only, evaluation.
+    /// Data, LMP, labelling, DTAMP, planner-only, evaluation, over every segment (`timing.json`).
     pub seconds: [f64; 6],
     pub wait_fraction: f64,
     /// The evaluation's one-line summary, when it ran.
@@ -212,7 +214,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         }
         _ => false,
     };
-    let mut seconds = [0.0; 6];
+    let mut timing = Timing::open(&run_dir, opts.resume);
 
     // 1. Data.
     let t0 = Instant::now();
@@ -241,7 +243,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         );
     }
     let data = Arc::new(data);
-    seconds[0] = t0.elapsed().as_secs_f64();
+    timing.add(Part::Data, t0.elapsed().as_secs_f64())?;
     std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
     std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;
     // The state normaliser of the training frames (state mode's input scaling, needed to act).
@@ -250,15 +252,16 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
 
     // 2. Play-LMP pretraining (a borrowed, finished stage is loaded as a resumed one).
-    let t1 = Instant::now();
     let resume_lmp = opts.resume || borrowed;
     let lmp = if method.uses_lmp() {
         Some(train_lmp(cfg, &nn, &data, &run_dir, opts, resume_lmp, &mut metrics)?)
     } else {
         None
     };
-    seconds[1] = t1.elapsed().as_secs_f64();
-    let lmp_fl = lmp.as_ref().map(|(_, fl)| *fl);
+    let lmp_fl = lmp.as_ref().map(|(_, end)| end.first_last);
+    if let Some((_, end)) = &lmp {
+        timing.set(Part::Lmp, end.seconds)?;
+    }
 
     // 3. Skill labels (stored beside the dataset, reused when present).
     let t2 = Instant::now();
@@ -279,30 +282,30 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         None => Some(ActionSource::Raw),
     };
     drop(lmp);
-    seconds[2] = t2.elapsed().as_secs_f64();
+    timing.add(Part::Labels, t2.elapsed().as_secs_f64())?;
 
     // 4. DTAMP (or GCBC), then 5. the planner alone on the frozen encoders' codes.
-    let t3 = Instant::now();
-    let (dtamp_fl, wait, dtamp) = match source {
+    let (dtamp_fl, dtamp) = match source {
         Some(source) => {
-            let (dtamp, fl, wait) = train_dtamp(cfg, &nn, &data, source, method, &run_dir, opts, &mut metrics)?;
+            let (dtamp, end, wait) = train_dtamp(cfg, &nn, &data, source, method, &run_dir, opts, &mut metrics)?;
             // The decoder learns only when the reconstruction loss is on (not GCBC, not −Recon).
             if method != Method::Gcbc && nn.dtamp.decoder_coeff > 0.0 {
                 reconstruction_grid(&dtamp, &nn, &data, &run_dir.join("reconstructions.png"))?;
             }
-            (Some(fl), wait, Some(dtamp))
+            timing.wait_fraction = wait.unwrap_or(timing.wait_fraction);
+            timing.set(Part::Dtamp, end.seconds)?;
+            (Some(end.first_last), Some(dtamp))
         }
-        None => (None, 0.0, None),
+        None => (None, None),
     };
-    seconds[3] = t3.elapsed().as_secs_f64();
-    let t_planner = Instant::now();
     let planner_fl = match dtamp {
         Some(dtamp) if method != Method::Gcbc && t.planner_steps > 0 => {
-            Some(train_planner(cfg, &nn, &data, dtamp, &run_dir, opts, &mut metrics)?)
+            let end = train_planner(cfg, &nn, &data, dtamp, &run_dir, opts, &mut metrics)?;
+            timing.set(Part::Planner, end.seconds)?;
+            Some(end.first_last)
         }
         _ => None,
     };
-    seconds[4] = t_planner.elapsed().as_secs_f64();
     plot_losses(&run_dir.join("metrics.jsonl"), &run_dir)?;
 
     // 6. Evaluation of the finished run.
@@ -326,21 +329,14 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     } else {
         None
     };
-    seconds[5] = t4.elapsed().as_secs_f64();
-    std::fs::write(
-        run_dir.join("timing.json"),
-        serde_json::to_string_pretty(&serde_json::json!({
-            "data_s": seconds[0], "lmp_s": seconds[1], "label_s": seconds[2], "dtamp_s": seconds[3],
-            "planner_s": seconds[4], "eval_s": seconds[5], "dtamp_wait_fraction": wait,
-        }))?,
-    )?;
+    timing.add(Part::Eval, t4.elapsed().as_secs_f64())?;
     Ok(TrainSummary {
         run_dir,
         lmp_first_last: lmp_fl,
         dtamp_first_last: dtamp_fl,
         planner_first_last: planner_fl,
-        seconds,
-        wait_fraction: wait,
+        seconds: timing.seconds(),
+        wait_fraction: timing.wait_fraction,
         eval,
     })
 }
@@ -400,7 +396,6 @@ fn resume_point<T>(dir: &Path, resume: bool, load: impl FnOnce(&Path) -> Result<
     }
 }
 
-#[allow(clippy::type_complexity)]
 fn train_lmp(
     cfg: &Config,
     nn: &NnConfig,
@@ -409,7 +404,7 @@ fn train_lmp(
     opts: &TrainOpts,
     resume: bool,
     metrics: &mut MetricsLog,
-) -> Result<(Lmp, (f64, f64))> {
+) -> Result<(Lmp, StageEnd)> {
     let steps = cfg.train.lmp_steps;
     let dev = opts.device.clone().autodiff();
     let ckpt_dir = run_dir.join("checkpoints/lmp");
@@ -429,7 +424,7 @@ fn train_lmp(
     let mut sampler = Sampler::new(Arc::clone(data), sampler_config(nn, nn.lmp.batch_size), opts.seed ^ 0x11)?;
     sampler.counter = start as u64;
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_lmp());
-    let mut log = StageLog::new("lmp", steps, start, opts.show_progress);
+    let mut log = StageLog::new("lmp", steps, start, opts.show_progress, metrics)?;
     for step in start..steps {
         let batch = lmp_tensors(pf.next_batch(), nn, &dev);
         let mut rng = step_rng(opts.seed, 1, step);
@@ -440,8 +435,7 @@ fn train_lmp(
             save_trainer(&ckpt_dir, step, &cfg.train, &trainer)?;
         }
     }
-    let (first, last) = log.finish();
-    Ok((trainer.model, (first, last)))
+    Ok((trainer.model, log.finish()))
 }
 
 /// Labels every frame f and length ℓ ∈ [8, 16] (ℓ < L − f) with the recognition network's
@@ -547,7 +541,7 @@ fn train_dtamp(
     run_dir: &Path,
     opts: &TrainOpts,
     metrics: &mut MetricsLog,
-) -> Result<(Dtamp, (f64, f64), f64)> {
+) -> Result<(Dtamp, StageEnd, Option<f64>)> {
     let steps = opts.steps.unwrap_or(cfg.train.dtamp_steps);
     let dev = opts.device.clone().autodiff();
     let ckpt_dir = run_dir.join("checkpoints/dtamp");
@@ -573,7 +567,7 @@ fn train_dtamp(
     sampler.counter = start as u64;
     let mut pf = Prefetcher::new(cfg.train.prefetch, move || sampler.next_dtamp(&source));
     let gcbc = method == Method::Gcbc;
-    let mut log = StageLog::new(if gcbc { "gcbc" } else { "dtamp" }, steps, start, opts.show_progress);
+    let mut log = StageLog::new(if gcbc { "gcbc" } else { "dtamp" }, steps, start, opts.show_progress, metrics)?;
     for step in start..steps {
         let batch = dtamp_tensors(pf.next_batch(), nn, &dev);
         let mut rng = step_rng(opts.seed, 2, step);
@@ -585,9 +579,9 @@ fn train_dtamp(
             save_trainer(&ckpt_dir, step, &cfg.train, &trainer)?;
         }
     }
-    let (first, last) = log.finish();
-    let wait = pf.wait_fraction();
-    Ok((trainer.model, (first, last), wait))
+    // The share of time waiting for batches, when this segment trained.
+    let wait = (start < steps).then(|| pf.wait_fraction());
+    Ok((trainer.model, log.finish(), wait))
 }
 
 /// The planner-only stage (`train.planner_steps`, ours): the DTAMP encoders frozen, every training
@@ -603,7 +597,7 @@ fn train_planner(
     run_dir: &Path,
     opts: &TrainOpts,
     metrics: &mut MetricsLog,
-) -> Result<(f64, f64)> {
+) -> Result<StageEnd> {
     let t = &cfg.train;
     let dev = opts.device.clone().autodiff();
     let ckpt_dir = run_dir.join("checkpoints").join(PLANNER_STAGE);
@@ -622,7 +616,7 @@ fn train_planner(
         trainer.updates = step;
     }
     sampler.counter = start as u64;
-    let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress);
+    let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress, metrics)?;
     if start >= t.planner_steps {
         return Ok(log.finish());
     }
@@ -641,21 +635,47 @@ fn train_planner(
     Ok(log.finish())
 }
 
-/// Bookkeeping shared by the training stages: progress bar, first/last total loss, log lines and
-/// metrics records every `train.log_every` updates, checkpoint cadence.
+/// How a training stage ended: its first and last logged total loss and its training time, over
+/// every segment of a resumed run.
+struct StageEnd {
+    first_last: (f64, f64),
+    seconds: f64,
+}
+
+/// Bookkeeping shared by the training stages: progress bar, first/last logged total loss, log lines
+/// and metrics records every `train.log_every` updates (with the stage's training time so far),
+/// checkpoint cadence.
 struct StageLog {
     name: &'static str,
     steps: usize,
     bar: indicatif::ProgressBar,
     first: f64,
     last: f64,
+    /// The stage's training time in earlier segments, and when this one began.
+    past_seconds: f64,
+    started: Instant,
 }
 
 impl StageLog {
-    fn new(name: &'static str, steps: usize, start: usize, show: bool) -> StageLog {
+    /// Starts (or continues, after update `start`) stage `name`: the rows it logged after `start`
+    /// are dropped from the metrics, since it logs them again.
+    fn new(name: &'static str, steps: usize, start: usize, show: bool, metrics: &mut MetricsLog) -> Result<StageLog> {
+        let StagePast { first, last, seconds } = metrics.continue_stage(name, start as u64)?;
         let bar = crate::cli::progress_bar(steps as u64, show, name);
         bar.set_position(start as u64);
-        StageLog { name, steps, bar, first: f64::NAN, last: f64::NAN }
+        Ok(StageLog {
+            name,
+            steps,
+            bar,
+            first: first.unwrap_or(f64::NAN),
+            last: last.unwrap_or(f64::NAN),
+            past_seconds: seconds,
+            started: Instant::now(),
+        })
+    }
+
+    fn seconds(&self) -> f64 {
+        self.past_seconds + self.started.elapsed().as_secs_f64()
     }
 
     fn last_step(&self, step: usize) -> bool {
@@ -670,16 +690,17 @@ impl StageLog {
         t: &crate::config::TrainConfig,
         metrics: &mut MetricsLog,
     ) -> Result<()> {
-        let total = v.get("total").unwrap_or(f64::NAN);
-        if self.first.is_nan() {
-            self.first = total;
-        }
-        self.last = total;
         self.bar.inc(1);
         self.bar.set_message(format!("{v}"));
         if (step + 1).is_multiple_of(t.log_every) || self.last_step(step) {
+            let total = v.get("total").unwrap_or(f64::NAN);
+            if self.first.is_nan() {
+                self.first = total;
+            }
+            self.last = total;
             let mut vals = v.0.clone();
             vals.extend_from_slice(extra);
+            vals.push((TIME_KEY, self.seconds()));
             metrics.log(self.name, step as u64 + 1, &vals)?;
             // The log line: above the bar on a terminal, plain stdout otherwise (files, CI).
             let line = format!("{} {:>6}/{} {v}", self.name, step + 1, self.steps);
@@ -692,9 +713,9 @@ impl StageLog {
         (step + 1).is_multiple_of(t.checkpoint_every) || self.last_step(step)
     }
 
-    fn finish(self) -> (f64, f64) {
+    fn finish(self) -> StageEnd {
         self.bar.finish_and_clear();
-        (self.first, self.last)
+        StageEnd { first_last: (self.first, self.last), seconds: self.seconds() }
     }
 }
 
