@@ -76,8 +76,20 @@ fn conv_transpose2d_native(deconv: &ConvTranspose2d, x: Tensor<4>, act: Activati
     let [stride, pad, pad_out, dilation] =
         [deconv.stride, deconv.padding, deconv.padding_out, deconv.dilation].map(i64s);
     let groups = deconv.groups as i64;
-    torch_op::call([Input::new(x), Input::new(deconv.weight.val()), Input::new(bias.val())], |t, _| {
-        act.native(t[0].conv_transpose2d(&t[1], Some(&t[2]), stride, pad, pad_out, groups, dilation))
+    let [n, c_in, h, w] = x.dims();
+    // On a 1×1 map (the decoder's first layer, right after its reshape) an unpadded transposed conv
+    // is one matrix product: out[n, o, i, j] = Σ_c x[n, c] · W[c, o, i, j] + b[o]. libtorch's
+    // conv_transpose2d runs it about 7× slower than the GEMM (forward and backward, measured at the
+    // paper decoder's 1024 → 128 × 5 × 5 on 512 frames).
+    let one_by_one = [h, w] == [1, 1] && pad == [0, 0] && pad_out == [0, 0] && dilation == [1, 1] && groups == 1;
+    torch_op::call([Input::new(x), Input::new(deconv.weight.val()), Input::new(bias.val())], move |t, _| {
+        if one_by_one {
+            let [c_out, kh, kw] = [1, 2, 3].map(|d| t[1].size()[d]);
+            let y = t[0].view([n as i64, c_in as i64]).matmul(&t[1].view([c_in as i64, c_out * kh * kw]));
+            act.native(y.view([n as i64, c_out, kh, kw]) + t[2].view([1, c_out, 1, 1]))
+        } else {
+            act.native(t[0].conv_transpose2d(&t[1], Some(&t[2]), stride, pad, pad_out, groups, dilation))
+        }
     })
 }
 
@@ -136,6 +148,32 @@ mod tests {
                 p4(deconv.weight.val()),
                 p1(deconv.bias.as_ref().unwrap().val()),
             ]
+        };
+        for (i, (a, b)) in run(true).into_iter().zip(run(false)).enumerate() {
+            close(a, b, &format!("tensor {i}"));
+        }
+    }
+
+    /// The decoder's first layer, on a 1×1 map (a matrix product natively), with its gradients.
+    #[test]
+    fn a_native_transposed_conv_on_a_one_by_one_map_equals_burns_op() {
+        let device = DeviceSpec::Cpu.autodiff();
+        crate::nn::device::manual_seed(12);
+        let deconv = ConvTranspose2dConfig::new([16, 6], [5, 5]).with_stride([2, 2]).init(&device);
+        let z = Tensor::<4>::random([3, 16, 1, 1], Distribution::Normal(0.0, 1.0), &device);
+        let shift = Tensor::<4>::full([3, 6, 5, 5], 0.25, &device);
+        let run = |native: bool| {
+            let z = z.clone().require_grad();
+            let y = if native {
+                conv_transpose2d_native(&deconv, z.clone(), Activation::Relu).expect("native on libtorch")
+            } else {
+                relu(deconv.forward(z.clone()))
+            };
+            assert_eq!(y.dims(), [3, 6, 5, 5]);
+            let out = y.clone().detach().mul_scalar(1.0);
+            let g = (y - shift.clone()).powi_scalar(2).sum().backward();
+            let bias = deconv.bias.as_ref().unwrap().val().grad(&g).expect("gradient").reshape([1, 1, 1, -1]);
+            [out, z.grad(&g).expect("gradient"), deconv.weight.val().grad(&g).expect("gradient"), bias]
         };
         for (i, (a, b)) in run(true).into_iter().zip(run(false)).enumerate() {
             close(a, b, &format!("tensor {i}"));

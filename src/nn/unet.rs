@@ -361,6 +361,13 @@ mod tests {
         let params = block_params(&block);
         let native = outputs_and_grads(&x, &w, |x| block.forward_native(x).expect("native path on libtorch"), &params);
         assert_all_close(native, outputs_and_grads(&x, &w, |x| block.forward_burn(x), &params), "Conv1dBlock");
+        // A block large enough for the GEMM form of its conv (128 × 128 × 5 weights), at T = 4.
+        let (xg, wg) =
+            (Tensor::<3>::random([3, 128, 4], normal, &device), Tensor::<3>::random([3, 128, 4], normal, &device));
+        let big = Conv1dBlock::new(128, 128, 5, 8, &device);
+        let params = block_params(&big);
+        let native = outputs_and_grads(&xg, &wg, |x| big.forward_native(x).expect("native path on libtorch"), &params);
+        assert_all_close(native, outputs_and_grads(&xg, &wg, |x| big.forward_burn(x), &params), "Conv1dBlock as GEMM");
         let (plain, xv) = (block.valid(), x.clone().inner());
         let diff = (plain.forward_native(xv.clone()).expect("native without autodiff") - plain.forward_burn(xv))
             .abs()
@@ -415,15 +422,12 @@ mod tests {
         let device = DeviceSpec::Cpu.device();
         crate::nn::device::manual_seed(5);
         let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
-        for delta_condition in [false, true] {
-            let cfg = UnetConfig {
-                dim: 16,
-                dim_mults: vec![1, 2, 4],
-                kernel: 5,
-                groups: 8,
-                delta_condition,
-                condition_dropout: 0.1,
-            };
+        // dim 152: the convs of 152 channels and more (the stride-2 downsampling's 152 × 152 × 3
+        // weights included) run as GEMMs.
+        for (dim, dim_mults, delta_condition) in
+            [(16, vec![1, 2, 4], false), (16, vec![1, 2, 4], true), (152, vec![1, 2], false)]
+        {
+            let cfg = UnetConfig { dim, dim_mults, kernel: 5, groups: 8, delta_condition, condition_dropout: 0.1 };
             let unet = TemporalUnet::new(&cfg, 6, &device);
             let x = Tensor::<3>::random([2, 8, 6], normal, &device);
             let n = Tensor::<1>::from_floats([3.0, 250.0], &device);

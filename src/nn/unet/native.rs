@@ -83,10 +83,38 @@ impl Native for Conv1d {
     }
 }
 
+/// The weight count from which [`conv1d`] runs as a GEMM (128 × 128 × 4; measured crossover
+/// between 64 and 128 channels at kernel 5).
+const GEMM_CONV_MIN_WEIGHTS: i64 = 65_536;
+
+/// Conv1d (x (N, C_in, T) → (N, C_out, T')) as one matrix product over the unfolded input
+/// (im2col): rows (n, t'), columns (c_in, tap), times the weight as a (C_out, C_in · k) matrix.
+/// At the U-Net's shapes libtorch's CPU conv1d is 1.4–5× slower than this GEMM, forward and
+/// backward, most at the deep levels (T = 2 – 4, 512 – 2048 channels) where a paper-size U-Net
+/// holds most of its weights (measured in PyTorch 2.9, one thread: a paper-size training pass at
+/// batch 32 takes 1.7 s against 5.2 s, a batch-1 planning pass 88 – 120 ms against 212 ms).
+/// Below [`GEMM_CONV_MIN_WEIGHTS`] weights (the small levels: 32 – 64 channels at T = 16) the
+/// extra pad / unfold / copy kernels cost more than they save, and dilated or grouped
+/// convolutions keep libtorch's conv1d too.
 fn conv1d(m: &Conv1d, x: &tch::Tensor, p: &mut Cursor) -> tch::Tensor {
     let pad = symmetric_padding(m).expect("checked by push_params");
-    let w = p.next();
-    x.conv1d(w, Some(p.next()), [m.stride as i64], [pad], [m.dilation as i64], m.groups as i64)
+    let (w, b) = (p.next(), p.next());
+    let stride = m.stride as i64;
+    let (c_out, c_in, k) = (w.size()[0], w.size()[1], w.size()[2]);
+    if m.dilation != 1 || m.groups != 1 || c_out * c_in * k < GEMM_CONV_MIN_WEIGHTS {
+        return x.conv1d(w, Some(b), [stride], [pad], [m.dilation as i64], m.groups as i64);
+    }
+    let n = x.size()[0];
+    let w = w.reshape([c_out, c_in * k]).tr();
+    let y = if k == 1 && stride == 1 && pad == 0 {
+        x.transpose(1, 2).matmul(&w)
+    } else {
+        // (N, C_in, T', k) windows → (N · T', C_in · k) rows.
+        let u = x.constant_pad_nd([pad, pad]).unfold(2, k, stride);
+        let t_out = u.size()[2];
+        u.permute([0, 2, 1, 3]).reshape([n * t_out, c_in * k]).matmul(&w).reshape([n, t_out, c_out])
+    };
+    (y + b).transpose(1, 2)
 }
 
 impl Native for ConvTranspose1d {
