@@ -211,11 +211,16 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     assert_eq!(planner_last(&ra), planner_last(&rb));
     // Resuming the finished run trains nothing and loses nothing: the losses its summary names come
     // from the rows and the stage times go on from timing.json (three segments now).
+    // (Equal up to serde_json's float parsing, which may be one ulp off the written f64.)
     let s3 = calvin_train(&cfg2, &opts(&root2, Some(16), true)).unwrap();
-    assert_eq!(
-        (s3.lmp_first_last, s3.dtamp_first_last, s3.planner_first_last),
-        (s2.lmp_first_last, s2.dtamp_first_last, s2.planner_first_last)
-    );
+    for (a, b) in [s3.lmp_first_last, s3.dtamp_first_last, s3.planner_first_last].into_iter().zip([
+        s2.lmp_first_last,
+        s2.dtamp_first_last,
+        s2.planner_first_last,
+    ]) {
+        let ((a0, a1), (b0, b1)) = (a.unwrap(), b.unwrap());
+        assert!((a0 - b0).abs() <= 1e-12 * b0.abs() && (a1 - b1).abs() <= 1e-12 * b1.abs(), "{a:?} against {b:?}");
+    }
     assert!(s3.dtamp_first_last.unwrap().0.is_finite());
     // Data and evaluation ran again (added); labels were reused; the trained stages keep their rows'
     // times (the last row is written just before the stage's last checkpoint).
