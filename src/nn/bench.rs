@@ -6,7 +6,7 @@
 
 use crate::data::sampler::{ActionSource, PlayData, Prefetcher, Sampler, SkillTable};
 use crate::data::store::Dataset;
-use crate::nn::config::{NnConfig, ObsMode, SamplerKind};
+use crate::nn::config::{NegativeMode, NnConfig, ObsMode, Prediction, SamplerKind};
 use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads, with_cpu_threads};
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
@@ -59,7 +59,7 @@ pub struct NnBenchArgs {
     /// Skip the (slow) paper-size rows.
     #[arg(long)]
     pub skip_paper: bool,
-    /// Also time the PyTorch re-implementations of the LMP update and of DDPM planning
+    /// Also time the PyTorch re-implementations of the DTAMP and LMP updates and of DDPM planning
     /// (tools/bench/*.py, with `--python`) at the reduced and paper configs.
     #[arg(long)]
     pub torch: bool,
@@ -172,6 +172,7 @@ fn bench_config(
     let train = spec.autodiff();
 
     let batch = dtamp_batch(cfg, &train, &mut r);
+    let dtamp_params = Dtamp::new(cfg, &train).num_params();
     let mut trainer = dtamp_trainer(Dtamp::new(cfg, &train));
     let ms = time_ms(updates, || trainer.step(&batch, &mut r).map(|_| ()))?;
     let (b, h) = (cfg.dtamp.batch_size, cfg.diffusion.horizon);
@@ -296,6 +297,27 @@ fn bench_config(
             }
         }
         let mults: Vec<String> = cfg.unet.dim_mults.iter().map(|m| m.to_string()).collect();
+        match torch_dtamp_flags(cfg, &mults, &threads, updates) {
+            Some(flags) => {
+                let (ms, n) = run_torch(args, "torch_dtamp_update.py", &flags)?;
+                check_params("DTAMP", n, dtamp_params)?;
+                set_torch(&mut rows, "DTAMP update (", ms);
+                if data.is_some() {
+                    match run_torch(
+                        args,
+                        "torch_dtamp_update.py",
+                        &[flags, vec![("--augment", String::new())]].concat(),
+                    ) {
+                        Ok((ms, _)) => set_torch(&mut rows, "DTAMP update, data included", ms),
+                        Err(e) => eprintln!("[bench nn] {label}: no PyTorch DTAMP time with augmentation: {e:#}"),
+                    }
+                }
+            }
+            None => eprintln!(
+                "[bench nn] {label}: no PyTorch DTAMP update (torch_dtamp_update.py covers rgb configs with one \
+                 width for perception, encoders, actor and critics, 4 critic heads, 32-d halves, no Δ condition)"
+            ),
+        }
         let (ms, n) = run_torch(
             args,
             "torch_ddpm_plan.py",
@@ -341,6 +363,55 @@ fn time_control(
         t += 1;
         drop(action.into_data());
         Ok(())
+    })
+}
+
+/// `tools/bench/torch_dtamp_update.py`'s flags for `cfg`, or `None` where the script cannot build
+/// the same network (it has one hidden width and the reference's fixed shapes elsewhere).
+fn torch_dtamp_flags(
+    cfg: &NnConfig,
+    mults: &[String],
+    threads: &str,
+    updates: usize,
+) -> Option<Vec<(&'static str, String)>> {
+    let h = cfg.perception.hidden;
+    let same_width = [&cfg.encoder.hidden, &cfg.actor.hidden, &cfg.critic.hidden].iter().all(|v| **v == [h, h]);
+    let fits = cfg.obs == ObsMode::Rgb
+        && same_width
+        && cfg.actor.layer_norm
+        && cfg.critic.layer_norm
+        && cfg.critic.n_critics == 4
+        && cfg.perception.out_dim == 32
+        && cfg.goal_dim == 64
+        && !cfg.unet.delta_condition
+        && cfg.diffusion.prediction == Prediction::Epsilon
+        && cfg.dtamp.negatives == NegativeMode::Nearest
+        && cfg.dtamp.gcil
+        && cfg.unet.kernel == 5
+        && cfg.unet.groups == 8;
+    let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
+    let (p, d) = (&cfg.perception, &cfg.decoder);
+    fits.then(|| {
+        vec![
+            ("--image", cfg.image_size.to_string()),
+            ("--channels", list(&p.channels)),
+            ("--kernels", list(&p.kernels)),
+            ("--strides", list(&p.strides)),
+            ("--hidden", h.to_string()),
+            ("--act-dim", cfg.actor.act_dim.to_string()),
+            ("--dec-fc", d.fc_dim.to_string()),
+            ("--dec-channels", list(&d.channels)),
+            ("--dec-kernels", list(&d.kernels)),
+            ("--dec-strides", list(&d.strides)),
+            ("--dim", cfg.unet.dim.to_string()),
+            ("--mults", mults.join(",")),
+            ("--steps", cfg.diffusion.steps.to_string()),
+            ("--batch", cfg.dtamp.batch_size.to_string()),
+            ("--horizon", cfg.diffusion.horizon.to_string()),
+            ("--rl-coeff", cfg.dtamp.rl_coeff.to_string()),
+            ("--threads", threads.to_string()),
+            ("--updates", updates.to_string()),
+        ]
     })
 }
 
@@ -480,5 +551,29 @@ mod tests {
         let ddpm = "PyTorch 2.9.0+cu128 DDPM-300 plan: 2553.5 ms (U-Net dim 32, 1010624 parameters, 2 threads)";
         assert_eq!(parse_torch_line(ddpm), Some((2553.5, 1_010_624)));
         assert_eq!(parse_torch_line("Traceback (most recent call last):"), None);
+        let dtamp = "PyTorch 2.9.0+cu128 DTAMP update: 4954.1 ms (batch 32×16, 128 px, U-Net dim 128, 2 threads, \
+                     69737415 parameters, BC-only actor (warm-up))";
+        assert_eq!(parse_torch_line(dtamp), Some((4954.1, 69_737_415)));
+    }
+
+    #[test]
+    fn the_pytorch_dtamp_script_gets_every_size_of_a_config_it_can_build() {
+        let paper = NnConfig::paper();
+        let mults = ["1".to_string(), "2".into(), "4".into(), "8".into()];
+        let flags = torch_dtamp_flags(&paper, &mults, "2", 1).expect("the paper config fits the script");
+        let get = |k: &str| flags.iter().find(|(f, _)| *f == k).map(|(_, v)| v.as_str());
+        assert_eq!(get("--image"), Some("128"));
+        assert_eq!(get("--hidden"), Some("512"));
+        assert_eq!(get("--dec-channels"), Some("128,64,32,16,3"));
+        assert_eq!(get("--mults"), Some("1,2,4,8"));
+        assert_eq!(get("--batch"), Some("32"));
+        assert!(torch_dtamp_flags(&NnConfig::reduced(), &mults, "2", 1).is_some());
+        // Different widths per network, or the Δ-conditioned U-Net, are not what the script builds.
+        let mut wide_actor = NnConfig::paper();
+        wide_actor.actor.hidden = vec![1024, 1024];
+        assert!(torch_dtamp_flags(&wide_actor, &mults, "2", 1).is_none());
+        let mut delta = NnConfig::paper();
+        delta.unet.delta_condition = true;
+        assert!(torch_dtamp_flags(&delta, &mults, "2", 1).is_none());
     }
 }

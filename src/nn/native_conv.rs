@@ -85,8 +85,9 @@ fn conv_transpose2d_native(deconv: &ConvTranspose2d, x: Tensor<4>, act: Activati
     torch_op::call([Input::new(x), Input::new(deconv.weight.val()), Input::new(bias.val())], move |t, _| {
         if one_by_one {
             let [c_out, kh, kw] = [1, 2, 3].map(|d| t[1].size()[d]);
-            let y = t[0].view([n as i64, c_in as i64]).matmul(&t[1].view([c_in as i64, c_out * kh * kw]));
-            act.native(y.view([n as i64, c_out, kh, kw]) + t[2].view([1, c_out, 1, 1]))
+            // `reshape` (not `view`): a strided input or weight is copied rather than rejected.
+            let y = t[0].reshape([n as i64, c_in as i64]).matmul(&t[1].reshape([c_in as i64, c_out * kh * kw]));
+            act.native(y.view([n as i64, c_out, kh, kw]) + t[2].reshape([1, c_out, 1, 1]))
         } else {
             act.native(t[0].conv_transpose2d(&t[1], Some(&t[2]), stride, pad, pad_out, groups, dilation))
         }
