@@ -20,10 +20,8 @@ thread), and the decoder's target is the unaugmented batch. It needs torchvision
 
 import argparse
 import copy
-import math
 import os
 import sys
-import time
 
 import torch
 import torch.nn as nn
@@ -31,7 +29,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from torch_ddpm_plan import Unet, cosine_betas  # noqa: E402  (the same U-Net and schedule)
-from torch_lmp_update import SpatialSoftmax, reference_augment  # noqa: E402
+from torch_lmp_update import SpatialSoftmax, mean_ms, reference_augment  # noqa: E402
 
 
 def ints(s):
@@ -183,11 +181,7 @@ def main():
         model.loss(o, target, skills).backward()
         opt.step()
 
-    step()
-    t0 = time.perf_counter()
-    for _ in range(a.updates):
-        step()
-    ms = (time.perf_counter() - t0) * 1e3 / a.updates
+    ms = mean_ms(step, a.updates)
     n = sum(p.numel() for p in model.parameters())
     print(f"PyTorch {torch.__version__} DTAMP update: {ms:.1f} ms (batch {a.batch}×{a.horizon}, {a.image} px, "
           f"U-Net dim {a.dim}, {a.threads} threads, {n} parameters"

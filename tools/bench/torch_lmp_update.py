@@ -128,6 +128,15 @@ def reference_augment(max_shift):
     return augment
 
 
+def mean_ms(step, n):
+    """Mean wall-clock ms of `step()` over n calls after one untimed warm-up call."""
+    step()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        step()
+    return (time.perf_counter() - t0) * 1e3 / n
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--layers", type=int, default=4, help="recognition GRU layers (reference: 4)")
@@ -161,11 +170,7 @@ def main():
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
 
-    step()
-    t0 = time.perf_counter()
-    for _ in range(a.updates):
-        step()
-    ms = (time.perf_counter() - t0) * 1e3 / a.updates
+    ms = mean_ms(step, a.updates)
     n = sum(p.numel() for p in model.parameters())
     print(f"PyTorch {torch.__version__} LMP update: {ms:.1f} ms (recognition {a.layers} layers × {a.hidden}, "
           f"decoder {a.dec_hidden}, batch {a.batch}×{a.window}, {a.image} px, {a.threads} threads, {n} parameters"
