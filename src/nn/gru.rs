@@ -82,6 +82,10 @@ pub struct StackedGru {
     /// Run through [`torch_gru`] (one `at::gru` call) where possible.
     #[module(skip)]
     native: bool,
+    /// Tracked unidirectional stacks at least this wide take [`crate::nn::gru_bptt`]'s
+    /// hand-written backward pass ([`torch_gru::BPTT_MIN_HIDDEN`]; tests lower it).
+    #[module(skip)]
+    bptt_min_hidden: usize,
 }
 
 fn gru(d_in: usize, hidden: usize, device: &Device) -> Gru {
@@ -98,6 +102,7 @@ impl StackedGru {
             bwd: if bidirectional { (0..layers).map(|l| gru(input(l), hidden, device)).collect() } else { vec![] },
             hidden,
             native: true,
+            bptt_min_hidden: torch_gru::BPTT_MIN_HIDDEN,
         }
     }
 
@@ -116,7 +121,9 @@ impl StackedGru {
         // One control step (T = 1) is cheaper op by op than re-laying out the weights for at::gru.
         if self.native && x.dims()[1] > 1 {
             let h0 = state.map(|s| Tensor::stack(s.to_vec(), 0));
-            if let Some((out, hn)) = torch_gru::stacked_gru(&self.layer_order(), false, x.clone(), h0) {
+            if let Some((out, hn)) =
+                torch_gru::stacked_gru(&self.layer_order(), false, x.clone(), h0, self.bptt_min_hidden)
+            {
                 let finals = (0..self.fwd.len()).map(|l| hn.clone().narrow(0, l, 1).squeeze_dim(0)).collect();
                 return (out, finals);
             }
@@ -136,7 +143,8 @@ impl StackedGru {
     pub fn forward_bidirectional(&self, x: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
         assert_eq!(self.bwd.len(), self.fwd.len(), "StackedGru::forward_bidirectional on a unidirectional GRU");
         if self.native
-            && let Some((out, _)) = torch_gru::stacked_gru(&self.layer_order(), true, x.clone(), None)
+            && let Some((out, _)) =
+                torch_gru::stacked_gru(&self.layer_order(), true, x.clone(), None, self.bptt_min_hidden)
         {
             let h = self.hidden;
             return (out.clone().narrow(2, 0, h), out.narrow(2, h, h));
@@ -166,6 +174,13 @@ impl StackedGru {
     /// Burn's op-by-op loop ([`gru_sequence`]) when `false`; both compute the same function.
     pub fn with_native(mut self, native: bool) -> Self {
         self.native = native;
+        self
+    }
+
+    /// Sets the width from which tracked unidirectional passes take the hand-written backward
+    /// pass ([`crate::nn::gru_bptt`]); both paths compute the same function.
+    pub fn with_bptt_min_hidden(mut self, hidden: usize) -> Self {
+        self.bptt_min_hidden = hidden;
         self
     }
 }
@@ -235,14 +250,19 @@ mod tests {
                 .then(|| (0..3).map(|_| gaussian_like([2, 6], &device, &mut r).require_grad()).collect());
             let dirs = if bidirectional { 2 } else { 1 };
             let w = gaussian_like([2, 4, dirs * 6], &device, &mut r);
-            let native_path = torch_gru::stacked_gru(&gru.layer_order(), bidirectional, x.clone(), None);
+            let native_path = torch_gru::stacked_gru(&gru.layer_order(), bidirectional, x.clone(), None, usize::MAX);
             assert!(native_path.is_some(), "autodiff libtorch takes the native path");
             let native = outputs_and_grads(&gru.clone().with_native(true), x.clone(), h0.clone(), &w);
+            // The hand-written BPTT backward pass (unidirectional only), forced at this width.
+            let bptt = outputs_and_grads(&gru.clone().with_bptt_min_hidden(1), x.clone(), h0.clone(), &w);
             let looped = outputs_and_grads(&gru.with_native(false), x, h0, &w);
             assert_eq!(native.len(), looped.len());
-            for (i, (a, b)) in native.into_iter().zip(looped).enumerate() {
-                let diff = (a - b).abs().max().into_scalar::<f32>();
-                assert!(diff < 1e-5, "bidirectional {bidirectional}: tensor {i} differs by {diff}");
+            for (path, got) in [("at::gru", native), ("bptt", bptt)] {
+                assert_eq!(got.len(), looped.len());
+                for (i, (a, b)) in got.into_iter().zip(looped.iter().cloned()).enumerate() {
+                    let diff = (a - b).abs().max().into_scalar::<f32>();
+                    assert!(diff < 1e-5, "{path}, bidirectional {bidirectional}: tensor {i} differs by {diff}");
+                }
             }
         }
         // Inference (no autodiff): the plain at::gru call.
@@ -251,7 +271,7 @@ mod tests {
         let x = gaussian_like([3, 7, 5], &device, &mut r);
         let grus: Vec<&Gru> = gru.fwd.iter().collect();
         assert!(
-            torch_gru::stacked_gru(&grus, false, x.clone(), None).is_some(),
+            torch_gru::stacked_gru(&grus, false, x.clone(), None, usize::MAX).is_some(),
             "plain libtorch takes the native path"
         );
         let (a, fa) = gru.clone().with_native(true).forward(x.clone(), None);

@@ -79,6 +79,7 @@ pub mod dtamp;
 pub mod encoder;
 pub mod grads;
 pub mod gru;
+pub mod gru_bptt;
 pub mod lmp;
 pub mod mlp;
 pub mod native_conv;

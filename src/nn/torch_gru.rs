@@ -12,17 +12,18 @@
 //! θ's libtorch alias before calling `at::gru` (its backward is libtorch's autograd through that
 //! call). Any other backend gets `None` and the caller uses the op-by-op loop.
 
+use crate::nn::gru_bptt;
 use crate::nn::torch_op::{self, Input};
 use burn::nn::Gru;
 use burn::prelude::*;
 
 /// The shape of a stack: `layers` × `dirs` GRUs of width `hidden`, the first reading `d_in`.
 #[derive(Debug, Clone, Copy)]
-struct Layout {
-    d_in: usize,
-    hidden: usize,
-    layers: usize,
-    bidirectional: bool,
+pub(crate) struct Layout {
+    pub d_in: usize,
+    pub hidden: usize,
+    pub layers: usize,
+    pub bidirectional: bool,
 }
 
 impl Layout {
@@ -30,7 +31,8 @@ impl Layout {
         if self.bidirectional { 2 } else { 1 }
     }
 
-    fn input(&self, layer: usize) -> usize {
+    /// The input width of `layer`.
+    pub fn input(&self, layer: usize) -> usize {
         if layer == 0 { self.d_in } else { self.dirs() * self.hidden }
     }
 }
@@ -38,7 +40,7 @@ impl Layout {
 /// θ: for each layer, for each direction, the three input weights (d, H) (update, reset, new, as
 /// Burn stores them), the three hidden weights (H, H), the three input biases and the three hidden
 /// biases, each flattened, concatenated into one vector.
-fn flatten(grus: &[&Gru]) -> Tensor<1> {
+pub(crate) fn flatten(grus: &[&Gru]) -> Tensor<1> {
     let mut parts = Vec::with_capacity(12 * grus.len());
     for g in grus {
         let gates = [&g.update_gate, &g.reset_gate, &g.new_gate];
@@ -58,19 +60,24 @@ fn flatten(grus: &[&Gru]) -> Tensor<1> {
     Tensor::cat(parts, 0)
 }
 
+/// The sizes of θ's pieces (see [`flatten`]): 12 per layer and direction.
+pub(crate) fn theta_sizes(l: Layout) -> Vec<i64> {
+    let h = l.hidden as i64;
+    (0..l.layers)
+        .flat_map(|layer| {
+            let d = l.input(layer) as i64;
+            (0..l.dirs()).flat_map(move |_| [[d * h; 3], [h * h; 3], [h; 3], [h; 3]].into_iter().flatten())
+        })
+        .collect()
+}
+
 /// PyTorch's flat weight list [w_ih, w_hh, b_ih, b_hh] per layer and direction (gate rows ordered
 /// reset, update, new) as views of θ.
 fn torch_weights(theta: &tch::Tensor, l: Layout) -> Vec<tch::Tensor> {
     let h = l.hidden as i64;
     // One split (its backward is one concatenation; a narrow per piece would write a θ-sized
     // zero gradient per piece).
-    let sizes: Vec<i64> = (0..l.layers)
-        .flat_map(|layer| {
-            let d = l.input(layer) as i64;
-            (0..l.dirs()).flat_map(move |_| [[d * h; 3], [h * h; 3], [h; 3], [h; 3]].into_iter().flatten())
-        })
-        .collect();
-    let pieces = theta.split_with_sizes(&sizes, 0);
+    let pieces = theta.split_with_sizes(theta_sizes(l), 0);
     let mut out = Vec::with_capacity(4 * l.layers * l.dirs());
     for (i, p) in pieces.chunks(12).enumerate() {
         let d = l.input(i / l.dirs()) as i64;
@@ -93,20 +100,29 @@ fn run(x: &tch::Tensor, h0: &tch::Tensor, theta: &tch::Tensor, l: Layout, train:
     tch::Tensor::cat(&[out.reshape([-1]), hn.reshape([-1])], 0)
 }
 
+/// Unidirectional stacks at least this wide train through [`gru_bptt`] (its hand-written backward
+/// pass batches the weight gradients; narrower stacks gain nothing from it).
+pub const BPTT_MIN_HIDDEN: usize = 1024;
+
 /// The stacked GRU `grus` (layer-major, forward before backward direction) over x (B, T, d_in)
 /// from h_0 (layers·dirs, B, H): (outputs of the last layer (B, T, dirs·H), h_n (layers·dirs, B,
-/// H)). `None` when the tensors do not live on libtorch (the caller then loops op by op).
+/// H)). Tracked unidirectional stacks of width ≥ `bptt_min_hidden` run [`gru_bptt`], the rest
+/// `at::gru`. `None` when the tensors do not live on libtorch (the caller then loops op by op).
 pub fn stacked_gru(
     grus: &[&Gru],
     bidirectional: bool,
     x: Tensor<3>,
     h0: Option<Tensor<3>>,
+    bptt_min_hidden: usize,
 ) -> Option<(Tensor<3>, Tensor<3>)> {
     let [b, t, d_in] = x.dims();
     let hidden = grus.first()?.d_hidden;
     let dirs = if bidirectional { 2 } else { 1 };
     let l = Layout { d_in, hidden, layers: grus.len() / dirs, bidirectional };
     let h0 = h0.unwrap_or_else(|| Tensor::zeros([l.layers * dirs, b, hidden], &x.device()));
+    if !bidirectional && hidden >= bptt_min_hidden && x.is_autodiff() {
+        return gru_bptt::stacked_gru_bptt(grus, x, h0);
+    }
     let theta = flatten(grus);
     let n_out = b * t * dirs * hidden;
     let flat: Tensor<1> = torch_op::call([Input::new(x), Input::new(h0), Input::new(theta)], |t, train| {

@@ -93,6 +93,84 @@ impl<const N: usize> Backward<LibTorch, N> for TorchBackward {
     }
 }
 
+/// The backward pass of a [`call_manual`] op: the output's gradient in, each input's gradient out
+/// (`None` where it is not needed).
+pub type ManualBackward<const N: usize> = Box<dyn FnOnce(&tch::Tensor) -> [Option<tch::Tensor>; N] + Send>;
+
+/// A [`ManualBackward`] and Burn's handles of the buffers it may read (held shared, so that Burn
+/// does not reuse them in place before the backward pass ran).
+type ManualTape<const N: usize> = (ManualBackward<N>, Vec<TchTensor>);
+
+struct ManualState<const N: usize>(Arc<Mutex<Option<ManualTape<N>>>>);
+
+impl<const N: usize> Clone for ManualState<N> {
+    fn clone(&self) -> Self {
+        ManualState(self.0.clone())
+    }
+}
+
+impl<const N: usize> std::fmt::Debug for ManualState<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ManualState")
+    }
+}
+
+#[derive(Debug)]
+struct ManualOp;
+
+impl<const N: usize> Backward<LibTorch, N> for ManualOp {
+    type State = ManualState<N>;
+
+    fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = grads.consume::<LibTorch>(&ops.node);
+        let (backward, _shared) = ops.state.0.lock().expect("manual backward lock").take().expect("backward used once");
+        let got = {
+            let _guard = tch::no_grad_guard();
+            backward(&grad.tensor)
+        };
+        for (parent, g) in ops.parents.iter().zip(got) {
+            if let (Some(p), Some(g)) = (parent, g) {
+                grads.register::<LibTorch>(p.id, TchTensor::new(g));
+            }
+        }
+    }
+}
+
+/// `f` as one Burn op whose backward pass is written by hand: `f` gets the libtorch tensors and
+/// whether each input is tracked (all `false` for inference), runs under `no_grad`, and returns
+/// the output and, when some input is tracked, the closure computing the inputs' gradients from
+/// the output's (it owns whatever it saved). `None` as [`call`].
+pub fn call_manual<const N: usize, const D: usize>(
+    inputs: [Option<Input>; N],
+    f: impl FnOnce(&[tch::Tensor; N], [bool; N]) -> (tch::Tensor, Option<ManualBackward<N>>),
+) -> Option<Tensor<D>> {
+    if !inputs.iter().all(|i| matches!(i, Some(Input::Autodiff(_)))) {
+        return call_untracked(inputs.into(), |t| f(t.try_into().expect("N inputs"), [false; N]).0);
+    }
+    let prims = inputs.map(|i| match i {
+        Some(Input::Autodiff(p)) => p,
+        _ => unreachable!("checked above"),
+    });
+    let tracked: [bool; N] = std::array::from_fn(|i| prims[i].is_tracked());
+    let prep = ManualOp
+        .prepare::<burn_autodiff::checkpoint::strategy::NoCheckpointing>(std::array::from_fn(|i| prims[i].node()));
+    let inner: [TchTensor; N] = prims.map(Ad::inner);
+    let _guard = tch::no_grad_guard();
+    let views: [tch::Tensor; N] = std::array::from_fn(|i| inner[i].tensor.shallow_clone());
+    let out = match prep.compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let (out, backward) = f(&views, tracked);
+            let value = TchTensor::new(out);
+            let backward = backward.expect("a tracked manual op returns its backward pass");
+            // The inputs' and the output's buffers stay shared while the backward pass may read them.
+            let shared = inner.iter().chain([&value]).map(alias).collect();
+            prep.finish(ManualState(Arc::new(Mutex::new(Some((backward, shared))))), value)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(TchTensor::new(f(&views, [false; N]).0)),
+    };
+    Some(Tensor::from_primitive::<Ad>(out))
+}
+
 fn alias(t: &TchTensor) -> TchTensor {
     TchTensor { tensor: t.tensor.shallow_clone(), storage: t.storage.clone() }
 }
