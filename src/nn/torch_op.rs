@@ -58,17 +58,28 @@ struct Tape<const N: usize> {
     _shared: Vec<TchTensor>,
 }
 
-struct TapeState<const N: usize>(Arc<Mutex<Option<Tape<N>>>>);
+/// A graph node's state, taken once by its backward pass (Burn wants node states `Clone + Debug`).
+struct Once<S>(Arc<Mutex<Option<S>>>);
 
-impl<const N: usize> Clone for TapeState<N> {
-    fn clone(&self) -> Self {
-        TapeState(self.0.clone())
+impl<S> Once<S> {
+    fn new(state: S) -> Self {
+        Once(Arc::new(Mutex::new(Some(state))))
+    }
+
+    fn take(&self) -> S {
+        self.0.lock().expect("node state lock").take().expect("a node's backward pass runs once")
     }
 }
 
-impl<const N: usize> std::fmt::Debug for TapeState<N> {
+impl<S> Clone for Once<S> {
+    fn clone(&self) -> Self {
+        Once(self.0.clone())
+    }
+}
+
+impl<S> std::fmt::Debug for Once<S> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("TapeState")
+        f.write_str("Once")
     }
 }
 
@@ -76,11 +87,11 @@ impl<const N: usize> std::fmt::Debug for TapeState<N> {
 struct TorchBackward;
 
 impl<const N: usize> Backward<LibTorch, N> for TorchBackward {
-    type State = TapeState<N>;
+    type State = Once<Tape<N>>;
 
     fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
         let grad = grads.consume::<LibTorch>(&ops.node);
-        let tape = ops.state.0.lock().expect("libtorch tape lock").take().expect("libtorch tape used once");
+        let tape = ops.state.take();
         let wanted: Vec<(usize, burn_autodiff::NodeId)> =
             ops.parents.iter().enumerate().filter_map(|(i, p)| p.as_ref().map(|p| (i, p.id))).collect();
         let leaves: Vec<&tch::Tensor> =
@@ -101,29 +112,15 @@ pub type ManualBackward<const N: usize> = Box<dyn FnOnce(&tch::Tensor) -> [Optio
 /// does not reuse them in place before the backward pass ran).
 type ManualTape<const N: usize> = (ManualBackward<N>, Vec<TchTensor>);
 
-struct ManualState<const N: usize>(Arc<Mutex<Option<ManualTape<N>>>>);
-
-impl<const N: usize> Clone for ManualState<N> {
-    fn clone(&self) -> Self {
-        ManualState(self.0.clone())
-    }
-}
-
-impl<const N: usize> std::fmt::Debug for ManualState<N> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("ManualState")
-    }
-}
-
 #[derive(Debug)]
 struct ManualOp;
 
 impl<const N: usize> Backward<LibTorch, N> for ManualOp {
-    type State = ManualState<N>;
+    type State = Once<ManualTape<N>>;
 
     fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
         let grad = grads.consume::<LibTorch>(&ops.node);
-        let (backward, _shared) = ops.state.0.lock().expect("manual backward lock").take().expect("backward used once");
+        let (backward, _shared) = ops.state.take();
         let got = {
             let _guard = tch::no_grad_guard();
             backward(&grad.tensor)
@@ -164,7 +161,7 @@ pub fn call_manual<const N: usize, const D: usize>(
             let backward = backward.expect("a tracked manual op returns its backward pass");
             // The inputs' and the output's buffers stay shared while the backward pass may read them.
             let shared = inner.iter().chain([&value]).map(alias).collect();
-            prep.finish(ManualState(Arc::new(Mutex::new(Some((backward, shared))))), value)
+            prep.finish(Once::new((backward, shared)), value)
         }
         OpsKind::UnTracked(prep) => prep.finish(TchTensor::new(f(&views, [false; N]).0)),
     };
@@ -190,7 +187,7 @@ fn run_autodiff<const N: usize>(inputs: [AdTensor; N], f: impl Fn(&[tch::Tensor;
             let out = f(&views, true);
             let value = TchTensor::new(out.detach());
             let tape = Tape { leaves, out, _shared: inner.iter().chain([&value]).map(alias).collect() };
-            prep.finish(TapeState(Arc::new(Mutex::new(Some(tape)))), value)
+            prep.finish(Once::new(tape), value)
         }
         OpsKind::UnTracked(prep) => {
             let _guard = tch::no_grad_guard();
