@@ -100,8 +100,9 @@ fn backward(grad: &T, saved: &[Saved], l: Layout, b: i64, t: i64) -> [Option<T>;
         for s in (0..t).rev() {
             dh += dy.get(s);
             let (z, r, n, hn, prev) = (sv.z.get(s), sv.r.get(s), sv.n.get(s), sv.hn.get(s), sv.hs.get(s));
-            let dn = &dh * (1.0 - &z) * (1.0 - &n * &n);
-            let dz = &dh * (&prev - &n) * &z * (1.0 - &z);
+            let one_minus_z = 1.0 - &z;
+            let dn = &dh * &one_minus_z * (1.0 - &n * &n);
+            let dz = &dh * (&prev - &n) * &z * one_minus_z;
             let dr = &dn * &hn * &r * (1.0 - &r);
             let (gi, gh) = (dgi.get(s), dgh.get(s));
             for (j, v) in [&dz, &dr, &dn].into_iter().enumerate() {
@@ -139,9 +140,9 @@ pub fn stacked_gru_bptt(grus: &[&Gru], x: Tensor<3>, h0: Tensor<3>) -> Option<(T
     let hidden = grus.first()?.d_hidden;
     let l = Layout { d_in, hidden, layers: grus.len(), bidirectional: false };
     let theta = flatten(grus);
-    let flat: Tensor<1> = torch_op::call_manual([Input::new(x), Input::new(h0), Input::new(theta)], |v, tracked| {
+    let flat: Tensor<1> = torch_op::call_manual([Input::new(x), Input::new(h0), Input::new(theta)], |v, train| {
         let (out, saved) = forward(&v[0], &v[1], &v[2], l);
-        let back: Option<ManualBackward<3>> = tracked.iter().any(|&t| t).then(|| {
+        let back: Option<ManualBackward<3>> = train.then(|| {
             let (b, t) = (b as i64, t as i64);
             Box::new(move |g: &T| backward(g, &saved, l, b, t)) as ManualBackward<3>
         });

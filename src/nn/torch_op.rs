@@ -134,21 +134,20 @@ impl<const N: usize> Backward<LibTorch, N> for ManualOp {
 }
 
 /// `f` as one Burn op whose backward pass is written by hand: `f` gets the libtorch tensors and
-/// whether each input is tracked (all `false` for inference), runs under `no_grad`, and returns
-/// the output and, when some input is tracked, the closure computing the inputs' gradients from
-/// the output's (it owns whatever it saved). `None` as [`call`].
+/// whether gradients are wanted (`false` for inference), runs under `no_grad`, and returns the
+/// output and, when they are wanted, the closure computing the inputs' gradients from the
+/// output's (it owns whatever it saved). `None` as [`call`].
 pub fn call_manual<const N: usize, const D: usize>(
     inputs: [Option<Input>; N],
-    f: impl FnOnce(&[tch::Tensor; N], [bool; N]) -> (tch::Tensor, Option<ManualBackward<N>>),
+    f: impl FnOnce(&[tch::Tensor; N], bool) -> (tch::Tensor, Option<ManualBackward<N>>),
 ) -> Option<Tensor<D>> {
     if !inputs.iter().all(|i| matches!(i, Some(Input::Autodiff(_)))) {
-        return call_untracked(inputs.into(), |t| f(t.try_into().expect("N inputs"), [false; N]).0);
+        return call_untracked(inputs.into(), |t| f(t.try_into().expect("N inputs"), false).0);
     }
     let prims = inputs.map(|i| match i {
         Some(Input::Autodiff(p)) => p,
         _ => unreachable!("checked above"),
     });
-    let tracked: [bool; N] = std::array::from_fn(|i| prims[i].is_tracked());
     let prep = ManualOp
         .prepare::<burn_autodiff::checkpoint::strategy::NoCheckpointing>(std::array::from_fn(|i| prims[i].node()));
     let inner: [TchTensor; N] = prims.map(Ad::inner);
@@ -156,14 +155,14 @@ pub fn call_manual<const N: usize, const D: usize>(
     let views: [tch::Tensor; N] = std::array::from_fn(|i| inner[i].tensor.shallow_clone());
     let out = match prep.compute_bound().stateful() {
         OpsKind::Tracked(prep) => {
-            let (out, backward) = f(&views, tracked);
+            let (out, backward) = f(&views, true);
             let value = TchTensor::new(out);
             let backward = backward.expect("a tracked manual op returns its backward pass");
             // The inputs' and the output's buffers stay shared while the backward pass may read them.
             let shared = inner.iter().chain([&value]).map(alias).collect();
             prep.finish(Once::new((backward, shared)), value)
         }
-        OpsKind::UnTracked(prep) => prep.finish(TchTensor::new(f(&views, [false; N]).0)),
+        OpsKind::UnTracked(prep) => prep.finish(TchTensor::new(f(&views, false).0)),
     };
     Some(Tensor::from_primitive::<Ad>(out))
 }
