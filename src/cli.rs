@@ -24,9 +24,11 @@ pub enum Command {
     Collect(CollectArgs),
     /// Measure each scripted skill's success with the task oracle (a Markdown table).
     Skills(SkillsArgs),
+    /// Statistics of a dataset's action labels and tasks, to check before training on it.
+    DataStats(DataStatsArgs),
     /// Benchmarks (printed as tables).
     Bench(BenchArgs),
-    /// Score a trained run on goal-image chains of 1, 2 and 3 tasks (reports in RUN/eval/).
+    /// Score a trained run (or a trivial agent on a dataset) on goal-image chains of 1, 2 and 3 tasks.
     Evaluate(EvaluateArgs),
     /// Decode each planned milestone of a few pairs into a PNG strip (and a rollout GIF).
     DumpMilestones(DumpArgs),
@@ -86,9 +88,9 @@ pub struct CompareArgs {
 
 #[derive(Args, Debug)]
 pub struct RunArgs {
-    /// The training run folder (runs/<name>).
-    #[arg(long, default_value = "runs/default")]
-    pub run: PathBuf,
+    /// The training run folder (default: runs/default; `evaluate` with a trivial agent needs none).
+    #[arg(long)]
+    pub run: Option<PathBuf>,
     /// Dataset folder (default: the run's train.dataset).
     #[arg(long)]
     pub dataset: Option<PathBuf>,
@@ -112,10 +114,19 @@ pub struct EvaluateArgs {
     /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// dtamp, dtamp_replan, dtamp_no_planner, dtamp_recorded, gcbc, play_lmp, replay or skill_replay (default: eval.agent; runs
-    /// of the gcbc and play_lmp methods use their own agent).
+    /// dtamp, dtamp_replan, dtamp_no_planner, dtamp_recorded, gcbc, play_lmp, skill_replay, or the
+    /// trivial agents replay, random and zero, which need no --run (default: eval.agent; runs of the
+    /// gcbc and play_lmp methods use their own agent).
     #[arg(long)]
     pub agent: Option<String>,
+    /// windows (pairs start at the play's skill windows, every pair its own event) or reference (the
+    /// released script's pairs from every start frame) (default: eval.protocol).
+    #[arg(long)]
+    pub protocol: Option<String>,
+    /// Held-out evaluation: score the run on this dataset's validation pairs (e.g. another play
+    /// seed); a dataset of another scene, controller or image size is refused.
+    #[arg(long, value_name = "DATASET", conflicts_with = "dataset")]
+    pub pairs_from: Option<PathBuf>,
     /// Planner ablation: config, ddpm, ddim or paper_eq10 (default: eval.sampler).
     #[arg(long)]
     pub sampler: Option<String>,
@@ -245,9 +256,12 @@ pub struct TrainArgs {
 
 #[derive(Args, Debug)]
 pub struct CollectArgs {
-    /// Frames to collect (default: collect.frames in the config).
+    /// Frames of training play (default: collect.frames in the config).
     #[arg(long)]
     pub frames: Option<usize>,
+    /// Frames of validation play, in episodes of their own (default: collect.validation_frames).
+    #[arg(long)]
+    pub validation_frames: Option<usize>,
     /// Worker threads, each with its own environment and GL context (default: collect.workers).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -267,15 +281,28 @@ pub struct CollectArgs {
 }
 
 #[derive(Args, Debug)]
+pub struct DataStatsArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// Where stats.md, stats.json and the histogram PNGs go (default: DATASET/stats).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
 pub struct SkillsArgs {
     /// Attempts per skill.
     #[arg(long, default_value_t = 50)]
     pub attempts: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Use the play style (speed, pauses, noise) instead of the exact scripts.
+    /// Use play styles (speeds, gains, noise, pauses, via-points; drawn per attempt, as in
+    /// collection) instead of the exact scripts.
     #[arg(long)]
     pub play_style: bool,
+    /// Only the tasks whose name contains this (e.g. rotate, drawer).
+    #[arg(long)]
+    pub only: Option<String>,
     #[command(flatten)]
     pub config: ConfigArg,
 }
@@ -317,11 +344,21 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Render(a) => render(&a),
         Command::Skills(a) => skills(&a),
         Command::Collect(a) => collect(&a),
+        Command::DataStats(a) => {
+            let ds = crate::data::store::Dataset::open(&a.dataset)?;
+            let stats = crate::data::stats::of_dataset(&ds)?;
+            let name = a.dataset.display().to_string();
+            let out = a.out.clone().unwrap_or_else(|| a.dataset.join("stats"));
+            crate::data::stats::write(&stats, &name, &out)?;
+            print!("{}", stats.markdown(&name));
+            println!("\nwritten to {}", out.display());
+            Ok(())
+        }
         Command::Evaluate(a) => evaluate(&a),
         Command::DumpMilestones(a) => dump_milestones(&a),
         Command::ProbePlanner(a) => {
             let opts = crate::train::probe::ProbeOpts {
-                run: a.run.run.clone(),
+                run: run_dir(&a.run),
                 dataset: a.run.dataset.clone(),
                 out: a.run.out.clone(),
                 steps: a.steps,
@@ -453,12 +490,24 @@ fn device(s: &str) -> Result<burn::prelude::Device> {
     Ok(spec.device())
 }
 
+/// The run folder of a command: `--run`, or runs/default.
+fn run_dir(a: &RunArgs) -> PathBuf {
+    a.run.clone().unwrap_or_else(|| PathBuf::from("runs/default"))
+}
+
 fn evaluate(a: &EvaluateArgs) -> Result<()> {
     let agent = a.agent.as_deref().map(crate::config::AgentKind::parse).transpose().map_err(anyhow::Error::msg)?;
+    // A trivial agent scores a dataset without any run; every other agent needs one.
+    let run = match (&a.run.run, agent) {
+        (None, Some(k)) if k.is_trivial() => None,
+        _ => Some(run_dir(&a.run)),
+    };
     let opts = crate::eval::EvalOpts {
-        run: a.run.run.clone(),
+        run,
         out: a.run.out.clone(),
         dataset: a.run.dataset.clone(),
+        pairs_from: a.pairs_from.clone(),
+        protocol: choice(&a.protocol, "--protocol", "windows or reference")?,
         rollouts: a.rollouts,
         tasks: a.tasks.clone(),
         agent,
@@ -485,7 +534,7 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
 
 fn dump_milestones(a: &DumpArgs) -> Result<()> {
     let opts = crate::eval::DumpOpts {
-        run: a.run.run.clone(),
+        run: run_dir(&a.run),
         out: a.run.out.clone(),
         dataset: a.run.dataset.clone(),
         pairs: a.pairs,
@@ -507,18 +556,29 @@ fn collect(a: &CollectArgs) -> Result<()> {
         cfg.sim.random_action_prob = p;
     }
     let frames = a.frames.unwrap_or(cfg.collect.frames);
+    if let Some(v) = a.validation_frames {
+        if v == 0 {
+            anyhow::bail!("--validation-frames must be ≥ 1 (the evaluation pairs come from them)");
+        }
+        cfg.collect.validation_frames = v;
+    }
     let workers = a.workers.unwrap_or(cfg.collect.workers);
     println!(
-        "collecting {frames} frames with {workers} workers into {}: {}",
+        "collecting {frames} + {} validation frames with {workers} workers into {}: {}",
+        cfg.collect.validation_frames,
         a.out.display(),
         crate::play::collect::describe(&cfg.collect)
     );
     let s = crate::play::collect::collect(&cfg, &a.out, frames, workers, a.seed, a.resume, true)?;
     println!(
-        "{} episodes, {} frames, {} annotated tasks, evaluation pairs 1/2/3 tasks: {} / {} / {}, {:.0} s ({:.0} frames/s){}",
+        "{} episodes, {} frames, {} annotated tasks; evaluation pairs 1/2/3 tasks: windows {} / {} / {}, \
+         reference {} / {} / {}; {:.0} s ({:.0} frames/s){}",
         s.episodes,
         s.frames,
         s.annotated_tasks,
+        s.window_pairs[0],
+        s.window_pairs[1],
+        s.window_pairs[2],
         s.pairs[0],
         s.pairs[1],
         s.pairs[2],
@@ -530,20 +590,23 @@ fn collect(a: &CollectArgs) -> Result<()> {
             String::new()
         }
     );
+    let ds = crate::data::store::Dataset::open(&a.out)?;
+    println!("{}", crate::data::stats::of_dataset(&ds)?.headline());
+    println!("(`dtamp data-stats {}` for the full statistics)", a.out.display());
     Ok(())
 }
 
 fn skills(a: &SkillsArgs) -> Result<()> {
-    use crate::play::skills::Style;
+    if a.attempts == 0 {
+        anyhow::bail!("--attempts must be ≥ 1");
+    }
     let cfg = Config::load_or_default(a.config.config.as_deref())?;
-    let style = if a.play_style {
-        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed);
-        Style::sample(&mut rng)
-    } else {
-        Style::EXACT
-    };
+    let style = if a.play_style { None } else { Some(crate::play::teleop::Style::EXACT) };
     let t0 = std::time::Instant::now();
-    let stats = crate::play::measure::measure_all(&cfg, a.attempts, a.seed, style)?;
+    let stats = crate::play::measure::measure_all(&cfg, a.attempts, a.seed, style, a.only.as_deref())?;
+    if stats.is_empty() {
+        anyhow::bail!("--only {}: no task name contains it", a.only.as_deref().unwrap_or(""));
+    }
     println!("| task | successes / attempts | success | mean steps |");
     println!("|---|---|---|---|");
     for s in &stats {

@@ -59,6 +59,11 @@ pub enum AgentKind {
     /// A diagnostic of the skill decoder: the recognition network's skills of the pair's recorded
     /// windows, executed by the decoder in closed loop (any run with a Play-LMP model).
     SkillReplay,
+    /// A trivial agent: uniformly random actions (the six end-effector dims in [−1, 1], the
+    /// gripper ±1 with equal odds). Needs no trained run.
+    Random,
+    /// A trivial agent: no motion, the gripper command unchanged. Needs no trained run.
+    Zero,
 }
 
 impl AgentKind {
@@ -72,15 +77,62 @@ impl AgentKind {
             AgentKind::Gcbc => "gcbc",
             AgentKind::PlayLmp => "play_lmp",
             AgentKind::SkillReplay => "skill_replay",
+            AgentKind::Random => "random",
+            AgentKind::Zero => "zero",
         }
     }
 
+    pub const ALL: [AgentKind; 10] = [
+        AgentKind::Dtamp,
+        AgentKind::DtampReplan,
+        AgentKind::DtampNoPlanner,
+        AgentKind::DtampRecorded,
+        AgentKind::Replay,
+        AgentKind::Gcbc,
+        AgentKind::PlayLmp,
+        AgentKind::SkillReplay,
+        AgentKind::Random,
+        AgentKind::Zero,
+    ];
+
     pub fn parse(s: &str) -> Result<AgentKind, String> {
-        toml::Value::String(s.to_string()).try_into::<AgentKind>().map_err(|_| {
-            format!("unknown agent `{s}`; choose dtamp, dtamp_replan, dtamp_no_planner, dtamp_recorded, gcbc, play_lmp, replay or skill_replay")
+        AgentKind::ALL.into_iter().find(|a| a.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = AgentKind::ALL.iter().map(|a| a.name()).collect();
+            format!("unknown agent `{s}`; choose {}", names.join(", "))
         })
     }
+
+    /// The agents that need no trained run: they are the trivial rows of every comparison.
+    pub fn is_trivial(self) -> bool {
+        matches!(self, AgentKind::Random | AgentKind::Zero | AgentKind::Replay)
+    }
 }
+
+/// Which evaluation pairs a run is scored on (`eval.protocol`).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// One pair per (teleoperator skill window, n): pairs start where the work starts, every pair
+    /// is its own event (the primary protocol; `data::index`).
+    #[default]
+    Windows,
+    /// The released script's: pairs from every start frame, taken in `pair_order` (shortest first),
+    /// `REFERENCE_ROLLOUTS` per number of tasks unless `rollouts` says otherwise.
+    Reference,
+}
+
+impl Protocol {
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Windows => "windows",
+            Protocol::Reference => "reference",
+        }
+    }
+}
+
+/// Rollouts per number of tasks of the reference protocol when `eval.rollouts` is absent (the
+/// released script's 100).
+pub const REFERENCE_ROLLOUTS: usize = 100;
 
 /// What `calvin-train` trains (`train.method`, `--method`): DTAMP, its ablations, or a baseline.
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
@@ -184,8 +236,13 @@ pub enum EvalSampler {
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct EvalConfig {
-    /// Rollouts per number of tasks (fewer when the validation index holds fewer pairs).
-    pub rollouts: usize,
+    /// The pairs scored: "windows" (default) or "reference".
+    #[serde(default)]
+    pub protocol: Protocol,
+    /// Rollouts per number of tasks (fewer when the index holds fewer pairs); absent: every pair of
+    /// the windows protocol, `REFERENCE_ROLLOUTS` of the reference protocol.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rollouts: Option<usize>,
     /// Numbers of tasks a goal image implies (each in 1..=3).
     pub tasks: Vec<usize>,
     /// Episode horizon (steps) for 1, 2 and 3 tasks.
@@ -328,12 +385,22 @@ pub struct CollectConfig {
     pub gripper_size: u32,
     /// gzip level of the HDF5 datasets (1 fast … 9 small).
     pub deflate: u8,
-    /// Fraction of episodes kept for validation (the evaluation pairs come from them).
-    pub validation_fraction: f64,
+    /// Frames of validation play, collected as episodes of their own after the `frames` of
+    /// training play (the evaluation pairs come from them).
+    pub validation_frames: usize,
     /// Probability of an idle motion instead of a task between skills.
     pub idle_prob: f64,
     /// Longest evaluation pair (frames) for 1, 2 and 3 tasks.
     pub pair_max_len: [usize; 3],
+    /// Window pairs whose hand starts closer than this (m) to where the first task acts are no
+    /// test of that task and are left out of the index (`data::index`).
+    pub pair_min_dist: f64,
+    /// What `rel_actions` holds: "executed" (the commands sent, the operator's noise included),
+    /// "clean" (the commands without that noise: DART-style corrective labels) or "measured"
+    /// (CALVIN's construction from consecutive measured TCP poses). `exec_actions` always holds
+    /// what was executed.
+    #[serde(default)]
+    pub action_label: ActionLabel,
     /// Worker threads when `--workers` is not given.
     pub workers: usize,
     /// Seed of the scripted play that `calvin-train` collects when its dataset is missing. Fixed,
@@ -341,6 +408,20 @@ pub struct CollectConfig {
     /// the same data and evaluation pairs.
     #[serde(default)]
     pub seed: u64,
+}
+
+/// What the recorded action label of a frame is (`collect.action_label`).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionLabel {
+    /// The relative command sent to the controller (operator noise included).
+    #[default]
+    Executed,
+    /// The operator's command without its noise (DART: perturbed execution, clean labels).
+    Clean,
+    /// `clip((tcp[t+1] − tcp[t]) / max_rel_pos)`, Euler differences wrapped / `max_rel_orn`
+    /// (CALVIN's `rel_actions`), gripper as executed.
+    Measured,
 }
 
 /// Simulator and controller settings (`[sim]`).
@@ -456,6 +537,33 @@ impl Config {
                 return bad(key, v.to_string(), "must be in 16..=1024 pixels");
             }
         }
+        let c = &self.collect;
+        if c.episode_frames < 50 {
+            return bad("collect.episode_frames", c.episode_frames.to_string(), "must be ≥ 50 frames");
+        }
+        if c.validation_frames == 0 {
+            return bad("collect.validation_frames", "0".into(), "must be ≥ 1 (the evaluation pairs come from it)");
+        }
+        if !(c.idle_prob.is_finite() && (0.0..1.0).contains(&c.idle_prob)) {
+            return bad("collect.idle_prob", c.idle_prob.to_string(), "must be a probability in [0, 1)");
+        }
+        if !(c.pair_min_dist.is_finite() && c.pair_min_dist >= 0.0) {
+            return bad("collect.pair_min_dist", c.pair_min_dist.to_string(), "must be a distance ≥ 0 (m)");
+        }
+        if c.pair_max_len.iter().any(|&l| l <= crate::data::index::MIN_PAIR_LEN + 1) {
+            return bad("collect.pair_max_len", format!("{:?}", c.pair_max_len), "each must exceed 11 frames");
+        }
+        for (key, v) in [("collect.static_size", c.static_size), ("collect.gripper_size", c.gripper_size)] {
+            if !(16..=1024).contains(&v) {
+                return bad(key, v.to_string(), "must be in 16..=1024 pixels");
+            }
+        }
+        if !(1..=9).contains(&c.deflate) {
+            return bad("collect.deflate", c.deflate.to_string(), "gzip level must be in 1..=9");
+        }
+        if !(1..=64).contains(&c.workers) {
+            return bad("collect.workers", c.workers.to_string(), "must be in 1..=64");
+        }
         let t = &self.train;
         for (key, v) in [("train.checkpoint_every", t.checkpoint_every), ("train.log_every", t.log_every)] {
             if v == 0 {
@@ -469,8 +577,8 @@ impl Config {
             return bad("train.planner_lr", t.planner_lr.to_string(), "must be in (0, 1]");
         }
         let e = &self.eval;
-        if e.rollouts == 0 {
-            return bad("eval.rollouts", "0".into(), "must be ≥ 1");
+        if e.rollouts == Some(0) {
+            return bad("eval.rollouts", "0".into(), "must be ≥ 1 (leave it out for every pair)");
         }
         if e.tasks.is_empty() || e.tasks.iter().any(|n| !(1..=3).contains(n)) {
             return bad("eval.tasks", format!("{:?}", e.tasks), "each number of tasks must be 1, 2 or 3");

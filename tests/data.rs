@@ -9,8 +9,11 @@ use dtamp::sim::{Env, Scene, SimState};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// The tiny configuration with one episode of validation play (300 frames).
 fn tiny() -> Config {
-    Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml"))).unwrap()
+    let mut cfg = Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml"))).unwrap();
+    cfg.collect.validation_frames = 300;
+    cfg
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -74,6 +77,13 @@ fn damaged_files_give_errors_naming_the_file() {
     let err = store::read_episode(&dir, 0).unwrap_err();
     assert!(matches!(err, StoreError::Schema { got: 99, .. }), "{err}");
     assert!(err.to_string().contains("episode_00000.h5") && err.to_string().contains("99"));
+    // A dataset of the old schema (1: no windows, no executed actions) says how to re-collect.
+    let f = hdf5::File::create(dir.join("dataset.h5")).unwrap();
+    f.new_attr::<u64>().create("schema_version").unwrap().write_scalar(&1u64).unwrap();
+    drop(f);
+    let err = Dataset::open(&dir).err().expect("old schema").to_string();
+    assert!(err.contains("dataset.h5") && err.contains("schema version 1") && err.contains("re-collect"), "{err}");
+    assert!(err.contains("dtamp collect"), "{err}");
 }
 
 #[test]
@@ -115,7 +125,8 @@ fn a_crashing_worker_is_replaced_and_the_run_completes() {
 fn collected(name: &str) -> (Config, PathBuf) {
     let cfg = tiny();
     let dir = temp_dir(name);
-    let s = collect(&cfg, &dir, 600, 2, 7, false, false).unwrap();
+    // One episode of training play, then collect.validation_frames = 300 of validation play.
+    let s = collect(&cfg, &dir, 300, 2, 7, false, false).unwrap();
     assert_eq!(s.episodes, 2);
     assert_eq!(s.frames, 600);
     (cfg, dir)
@@ -127,6 +138,8 @@ fn collection_replays_and_indexes_correctly() {
     let mut ds = Dataset::open(&dir).unwrap();
     assert_eq!(ds.frames(), 600);
     assert_eq!(ds.meta.episodes.iter().filter(|e| e.validation).count(), 1);
+    assert!(ds.meta.episodes[1].validation, "validation play comes after the training play");
+    assert_eq!(ds.meta.scene_id, store::scene_id());
     assert!(!ds.meta.annotations.is_empty(), "some tasks were completed");
     assert!(ds.meta.config.contains("episode_frames = 300"));
     // Random frame access from the files equals the all-in-RAM mode.
@@ -140,7 +153,7 @@ fn collection_replays_and_indexes_correctly() {
     assert_eq!(ds.low(451).unwrap(), low);
     assert!(ds.low(600).is_err(), "out of range");
 
-    // Replay: reset to the first recorded state, re-execute the recorded relative actions; the
+    // Replay: reset to the first recorded state, re-execute the executed relative actions; the
     // simulator is deterministic, so every state and every annotated task is reproduced.
     let scene = Scene::load(64).unwrap();
     let mut env = Env::new(scene, &cfg);
@@ -151,7 +164,8 @@ fn collection_replays_and_indexes_correctly() {
         let mut infos = vec![env.info()];
         for t in 0..ep.len - 1 {
             let f = ds.low(ep.start + t).unwrap();
-            env.step(&f.rel_action).unwrap();
+            env.step(&f.exec_action).unwrap();
+            assert_eq!(f.rel_action, f.exec_action, "action_label = executed: the labels are the executed commands");
             let next = ds.low(ep.start + t + 1).unwrap();
             assert_eq!(env.state().to_flat(), next.sim_state, "episode {} diverged at frame {}", ep.index, t + 1);
             infos.push(env.info());
@@ -160,12 +174,29 @@ fn collection_replays_and_indexes_correctly() {
             let got = completed_tasks(&infos[s - ep.start], &infos[e - ep.start]);
             assert_eq!(got, TaskSet(mask), "annotation {s}..{e}");
         }
+        // The windows tile the episode, in order, and carry the oracle's verdict.
+        let wins: Vec<_> =
+            ds.meta.windows.iter().filter(|w| w.start >= ep.start && w.start < ep.start + ep.len).collect();
+        assert!(!wins.is_empty());
+        assert_eq!(wins[0].start, ep.start);
+        for pair in wins.windows(2) {
+            assert_eq!(pair[0].end, pair[1].start, "windows are contiguous");
+        }
+        for w in wins.iter().filter(|w| w.end < ep.start + ep.len) {
+            assert_eq!(completed_tasks(&infos[w.start - ep.start], &infos[w.end - ep.start]), TaskSet(w.done));
+        }
     }
 
-    // Every stored pair is a validation pair whose verdict has exactly n tasks.
+    // Every window pair starts at a confirmed task window of a validation episode.
     let val: Vec<_> = ds.meta.episodes.iter().filter(|e| e.validation).cloned().collect();
+    for p in &ds.meta.window_pairs {
+        assert!(val.iter().any(|e| p.start >= e.start && p.end < e.start + e.len));
+        let w = ds.meta.windows.iter().find(|w| w.start == p.start).expect("a pair starts at a window");
+        assert!(w.confirmed() && TaskSet(p.tasks).contains(w.task.unwrap()), "{w:?} {p:?}");
+    }
+    // Every stored pair (both protocols) is a validation pair whose verdict has exactly n tasks.
     assert!(!ds.meta.pairs.is_empty());
-    for p in ds.meta.pairs.iter().step_by(7) {
+    for p in ds.meta.pairs.iter().step_by(7).chain(&ds.meta.window_pairs) {
         assert!(val.iter().any(|e| p.start >= e.start && p.end < e.start + e.len));
         assert!(p.end - p.start > 10 && p.end - p.start < ds.meta.pair_max_len[p.n_tasks as usize - 1]);
         let info = |g: usize, env: &mut Env| {
@@ -189,15 +220,15 @@ fn an_interrupted_collection_never_reads_as_complete_and_resumes() {
     store::write_episode(&dir, &ep, 1).unwrap();
     std::fs::write(dir.join("episode_00001.h5.tmp"), b"partial").unwrap();
     assert!(matches!(Dataset::open(&dir), Err(StoreError::Incomplete { .. })));
-    let err = collect(&cfg, &dir, 600, 2, 9, false, false).unwrap_err().to_string();
+    let err = collect(&cfg, &dir, 300, 2, 9, false, false).unwrap_err().to_string();
     assert!(err.contains("--resume"), "{err}");
-    let s = collect(&cfg, &dir, 600, 2, 9, true, false).unwrap();
+    let s = collect(&cfg, &dir, 300, 2, 9, true, false).unwrap();
     assert_eq!(s.episodes, 2);
     let ds = Dataset::open(&dir).unwrap();
     assert_eq!(ds.frames(), 600);
     // The resumed run equals an uninterrupted one (episodes are seeded by their index).
     let full = temp_dir("resume-full");
-    collect(&cfg, &full, 600, 2, 9, false, false).unwrap();
+    collect(&cfg, &full, 300, 2, 9, false, false).unwrap();
     assert_eq!(store::read_episode(&dir, 1).unwrap(), store::read_episode(&full, 1).unwrap());
-    assert!(collect(&cfg, &dir, 600, 2, 9, true, false).is_err(), "a complete dataset is not overwritten");
+    assert!(collect(&cfg, &dir, 300, 2, 9, true, false).is_err(), "a complete dataset is not overwritten");
 }

@@ -1,7 +1,7 @@
 //! The evaluation harness: the replay agent re-executes recorded pairs (a check of resets, goal
 //! rendering, the oracle and horizons), and bad input gives clear errors.
 
-use dtamp::config::{AgentKind, Config};
+use dtamp::config::{AgentKind, Config, Protocol};
 use dtamp::data::store::Dataset;
 use dtamp::eval::rollout::run_rollouts;
 use dtamp::eval::{EvalOpts, replay_agent, select_pairs, specs};
@@ -12,6 +12,8 @@ fn tiny() -> Config {
     let mut cfg = Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml"))).unwrap();
     cfg.collect.static_size = 16;
     cfg.collect.gripper_size = 16;
+    // Horizons that fit every indexed pair (the dataset keeps this config: the trivial agents use it).
+    cfg.eval.horizons = cfg.collect.pair_max_len;
     cfg
 }
 
@@ -31,20 +33,25 @@ fn the_replay_agent_succeeds_on_nearly_every_pair() {
     let ds = Dataset::open(dataset()).unwrap();
     let mut cfg = tiny();
     cfg.eval.tasks = vec![1, 2, 3];
-    cfg.eval.rollouts = 1000;
+    cfg.eval.rollouts = Some(1000);
     // Long enough for every recorded pair (the index keeps pairs up to these lengths).
     cfg.eval.horizons = cfg.collect.pair_max_len;
     cfg.eval.batch = 8;
-    let pairs: Vec<_> = cfg
-        .eval
-        .tasks
-        .iter()
-        .flat_map(|&n| {
-            let mut e = cfg.eval.clone();
-            e.tasks = vec![n];
-            select_pairs(&ds, &e, None).unwrap_or_default()
-        })
-        .collect();
+    let select = |protocol| -> Vec<_> {
+        cfg.eval
+            .tasks
+            .iter()
+            .flat_map(|&n| {
+                let mut e = cfg.eval.clone();
+                e.tasks = vec![n];
+                e.protocol = protocol;
+                select_pairs(&ds, &e, None).unwrap_or_default()
+            })
+            .collect()
+    };
+    let windows = select(Protocol::Windows);
+    assert!(!windows.is_empty(), "the validation play has window pairs");
+    let pairs: Vec<_> = select(Protocol::Reference).into_iter().chain(windows).collect();
     assert!(pairs.len() >= 10, "the dataset has {} pairs; the test needs some", pairs.len());
     let mut agent = replay_agent(&ds, &pairs).unwrap();
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &cfg.eval, 0), &mut agent, false).unwrap();
@@ -60,6 +67,101 @@ fn the_replay_agent_succeeds_on_nearly_every_pair() {
 }
 
 #[test]
+fn the_trivial_agents_need_no_run_and_score_the_window_pairs() {
+    let out = std::env::temp_dir().join(format!("dtamp-eval-trivial-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let run = |agent, dir: &str| {
+        let o = EvalOpts {
+            run: None,
+            dataset: Some(dataset().clone()),
+            agent: Some(agent),
+            out: Some(out.join(dir)),
+            workers: Some(2),
+            rollouts: Some(1000),
+            ..EvalOpts::new(PathBuf::new(), 5, dtamp::nn::device::DeviceSpec::Cpu.device())
+        };
+        dtamp::eval::evaluate(&o).unwrap()
+    };
+    let ds = Dataset::open(dataset()).unwrap();
+    let n1 = ds.meta.window_pairs.iter().filter(|p| p.n_tasks == 1).count();
+    let replay = run(AgentKind::Replay, "replay");
+    assert_eq!(replay.eval.protocol, Protocol::Windows);
+    assert_eq!(replay.by_tasks[0].rate.rollouts, n1, "every one-task window pair, once");
+    assert_eq!(replay.by_tasks[0].rate.rate, 1.0, "the replay reproduces every pair");
+    assert_eq!(replay.one_task.len(), 34, "the per-task table lists every task");
+    assert!(replay.obs.is_none() && !replay.held_out && replay.run == "(none)");
+    let zero = run(AgentKind::Zero, "zero");
+    assert_eq!(zero.agent, "zero (no motion)");
+    assert_eq!(zero.by_tasks[0].rate.successes, 0, "standing still completes no window pair's task");
+    let random = run(AgentKind::Random, "random");
+    assert_eq!(random.agent, "random");
+    let again = run(AgentKind::Random, "random-again");
+    let outcome = |r: &dtamp::eval::report::Report| r.rollouts.iter().map(|x| (x.success, x.steps)).collect::<Vec<_>>();
+    assert_eq!(outcome(&random), outcome(&again), "the random agent is deterministic for a seed");
+    for d in ["replay", "zero", "random"] {
+        assert!(out.join(d).join("report.json").exists() && out.join(d).join("report.md").exists());
+    }
+    let md = std::fs::read_to_string(out.join("replay/report.md")).unwrap();
+    assert!(md.contains("Protocol `windows`") && md.contains("One-task pairs per task"), "{md}");
+    // A learned agent without a run is refused, naming what is missing.
+    let o = EvalOpts {
+        run: None,
+        dataset: Some(dataset().clone()),
+        agent: Some(AgentKind::Dtamp),
+        ..EvalOpts::new(PathBuf::new(), 5, dtamp::nn::device::DeviceSpec::Cpu.device())
+    };
+    let err = format!("{:#}", dtamp::eval::evaluate(&o).unwrap_err());
+    assert!(err.contains("--run") && err.contains("dtamp"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_dataset_of_another_scene_or_controller_is_refused_naming_the_difference() {
+    let src = Dataset::open(dataset()).unwrap();
+    let copy = |name: &str, edit: &dyn Fn(&mut dtamp::data::store::Meta)| {
+        let dir = std::env::temp_dir().join(format!("dtamp-eval-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for e in &src.meta.episodes {
+            let f = dtamp::data::store::episode_file_name(e.index);
+            std::fs::copy(dataset().join(&f), dir.join(&f)).unwrap();
+        }
+        let mut meta = src.meta.clone();
+        edit(&mut meta);
+        dtamp::data::store::write_meta(&dir, &meta).unwrap();
+        dir
+    };
+    let cfg = tiny();
+    let scene = copy("scene", &|m| m.scene_id = "0123456789abcdef".into());
+    let ds = Dataset::open(&scene).unwrap();
+    let err = dtamp::eval::check_compatible(&cfg, &ds, "the held-out dataset").unwrap_err().to_string();
+    assert!(err.contains("another scene") && err.contains("0123456789abcdef") && err.contains("dataset.h5"), "{err}");
+    let ctrl = copy("ctrl", &|m| m.config = m.config.replace("substeps = 8", "substeps = 6"));
+    let ds = Dataset::open(&ctrl).unwrap();
+    let err = dtamp::eval::check_compatible(&cfg, &ds, "the held-out dataset").unwrap_err().to_string();
+    assert!(err.contains("another controller") && err.contains("sim.substeps = 6"), "{err}");
+    let mut big = cfg.clone();
+    big.collect.static_size = 64;
+    let err = dtamp::eval::check_compatible(&big, &src, "the held-out dataset").unwrap_err().to_string();
+    assert!(err.contains("16 px") && err.contains("64 px"), "{err}");
+    assert!(dtamp::eval::check_compatible(&cfg, &src, "the dataset").is_ok());
+    // Through `evaluate --pairs-from`, before any rollout.
+    let o = EvalOpts {
+        run: None,
+        pairs_from: Some(scene.clone()),
+        agent: Some(AgentKind::Replay),
+        out: Some(scene.join("out")),
+        ..EvalOpts::new(PathBuf::new(), 0, dtamp::nn::device::DeviceSpec::Cpu.device())
+    };
+    let err = format!("{:#}", dtamp::eval::evaluate(&o).unwrap_err());
+    assert!(err.contains("held-out dataset") && err.contains("another scene"), "{err}");
+    assert!(!scene.join("out").exists(), "nothing was written");
+    for d in [scene, ctrl] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
 fn bad_input_gives_clear_errors() {
     let mut ds = Dataset::open(dataset()).unwrap();
     let cfg = tiny();
@@ -68,6 +170,7 @@ fn bad_input_gives_clear_errors() {
     assert!(err.contains("open_the_fridge") && err.contains("open_drawer"), "{err}");
     // An empty index names the dataset file.
     ds.meta.pairs.clear();
+    ds.meta.window_pairs.clear();
     let err = select_pairs(&ds, &cfg.eval, None).unwrap_err().to_string();
     assert!(err.contains("dataset.h5") && err.contains("no pair"), "{err}");
     // A run without checkpoints names the checkpoint folder.
@@ -85,7 +188,7 @@ fn bad_input_gives_clear_errors() {
     let err = format!("{:#}", dtamp::eval::evaluate(&opts).unwrap_err());
     assert!(err.contains("checkpoint") && err.contains("checkpoints"), "{err}");
     // Not a run at all.
-    let err = format!("{:#}", dtamp::eval::evaluate(&EvalOpts { run: run.join("nope"), ..opts }).unwrap_err());
+    let err = format!("{:#}", dtamp::eval::evaluate(&EvalOpts { run: Some(run.join("nope")), ..opts }).unwrap_err());
     assert!(err.contains("not a training run"), "{err}");
     let _ = std::fs::remove_dir_all(&run);
 }
@@ -150,7 +253,7 @@ fn random_actions_break_the_open_loop_replay() {
     let ds = Dataset::open(dataset()).unwrap();
     let mut cfg = tiny();
     cfg.eval.tasks = vec![1];
-    cfg.eval.rollouts = 12;
+    cfg.eval.rollouts = Some(12);
     cfg.eval.horizons = cfg.collect.pair_max_len;
     cfg.eval.batch = 6;
     let pairs = select_pairs(&ds, &cfg.eval, None).unwrap();

@@ -211,7 +211,7 @@ fn moving_the_switch_up_turns_the_bulb_on() {
     env.render_images(&mut off).unwrap();
     // Open fingers straddle the knob from the front, close on it, slide it up the incline.
     // The gripper tilted forward reaches the switch comfortably (as the play skill does).
-    let e = dtamp::play::skills::gripper_euler(e[2], 0.4);
+    let e = dtamp::play::teleop::gripper_euler(e[2], 0.4);
     let k = env.geom_pos(env.scene().ids.switch_geom);
     let z = k[2] - 0.0025;
     let steps = [([k[0], k[1] - 0.1, z], 1.0, 1.0), ([k[0], k[1], z], 0.5, 1.0), ([k[0], k[1], z], 0.5, -1.0)];

@@ -2,7 +2,7 @@
 
 use dtamp::config::Config;
 use dtamp::play::measure::measure_task;
-use dtamp::play::skills::Style;
+use dtamp::play::teleop::Style;
 use dtamp::sim::Scene;
 use dtamp::sim::tasks::TASKS;
 use rayon::prelude::*;
@@ -12,7 +12,7 @@ fn every_skill_completes_its_task() {
     let cfg = Config::default_cpu();
     let scene = Scene::load(200).unwrap();
     let stats: Vec<_> =
-        (0..TASKS.len()).into_par_iter().map(|t| measure_task(&cfg, &scene, t, 3, 11, Style::EXACT)).collect();
+        (0..TASKS.len()).into_par_iter().map(|t| measure_task(&cfg, &scene, t, 3, 11, Some(Style::EXACT))).collect();
     let mut total = (0, 0);
     for s in &stats {
         assert_eq!(s.attempts, 3, "{}: a feasible start state was found", s.task);

@@ -65,7 +65,7 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(eval.join("report.json")).unwrap()).unwrap();
     let rollouts = report["rollouts"].as_array().unwrap();
-    assert!(!rollouts.is_empty() && rollouts.len() <= cfg.eval.rollouts);
+    assert!(!rollouts.is_empty() && rollouts.len() <= cfg.eval.rollouts.unwrap());
     let by = &report["by_tasks"][0];
     let wins = rollouts.iter().filter(|r| r["success"].as_bool().unwrap()).count();
     assert_eq!(by["successes"].as_u64().unwrap() as usize, wins);
@@ -153,6 +153,57 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let r = dtamp::eval::evaluate(&diag(dtamp::config::AgentKind::DtampRecorded)).unwrap();
     assert_eq!(r.agent, "DTAMP with recorded milestones");
     assert!(r.rollouts.iter().all(|x| x.plans == 1) && run.join("eval-dtamp_recorded/report.json").exists());
+    // The run's own evaluation used the windows protocol; the reference protocol is one flag away,
+    // with its own label and folder.
+    assert_eq!(report["eval"]["protocol"], "windows");
+    assert_eq!(report["obs"], "rgb");
+    let reference = dtamp::eval::EvalOpts {
+        protocol: Some(dtamp::config::Protocol::Reference),
+        ..dtamp::eval::EvalOpts::new(run.clone(), 0, dtamp::nn::device::DeviceSpec::Cpu.device())
+    };
+    let r = dtamp::eval::evaluate(&reference).unwrap();
+    assert_eq!(r.eval.protocol, dtamp::config::Protocol::Reference);
+    assert_eq!(r.agent, "DTAMP [reference protocol]");
+    assert!(run.join("eval-reference-protocol/report.json").exists());
+
+    // Agents key what they recorded by the pair, not by its start frame: pairs that share a start
+    // frame get their own recorded skills and milestones.
+    {
+        use dtamp::data::store::{Dataset, Pair};
+        let dev = dtamp::nn::device::DeviceSpec::Cpu.device();
+        let ds = Dataset::open(Path::new(&cfg.train.dataset)).unwrap();
+        let long = *ds.meta.pairs.iter().find(|p| p.end - p.start > 40).expect("a pair longer than 40 frames");
+        let short = Pair { end: long.start + 12, ..long };
+        let pairs = [long, short, long];
+        let mut c = cfg.clone();
+        c.eval.horizons = [8, 8, 8];
+        c.eval.batch = 3;
+        let specs = dtamp::eval::specs(&pairs, &c.eval, 0);
+        let d = c.eval.skill_duration;
+        let (_, lmp) = dtamp::train::run::load_lmp(run, &dev).unwrap();
+        let mut agent = dtamp::agent::skill_replay::SkillReplayAgent::new(
+            lmp,
+            &ds,
+            &pairs,
+            d,
+            dtamp::nn::lmp::SkillAction::Mean,
+            0,
+            "skill replay",
+        )
+        .unwrap();
+        let recs = dtamp::eval::rollout::run_rollouts(&c, &ds, &specs, &mut agent, false).unwrap();
+        let skills: Vec<usize> = recs.iter().map(|r| r.plans).collect();
+        let n_long = (long.end - long.start).div_ceil(d);
+        assert_eq!(skills, vec![n_long, 1, n_long], "each rollout replays its own pair's skills");
+        let (_, policy) = dtamp::train::run::load_policy(run, &dev).unwrap();
+        let recorded = dtamp::eval::recorded_milestones(&ds, &pairs, policy.nn.obs, d).unwrap();
+        c.eval.agent = dtamp::config::AgentKind::DtampRecorded;
+        let mut agent = dtamp::eval::dtamp_agent(policy, &c.eval, 0, "recorded").with_recorded(recorded);
+        let recs = dtamp::eval::rollout::run_rollouts(&c, &ds, &specs, &mut agent, false).unwrap();
+        let plan: Vec<usize> = recs.iter().map(|r| r.plan.len()).collect();
+        let m_long = (long.start + d..long.end).step_by(d).count() + 1;
+        assert_eq!(plan, vec![m_long, 1, m_long], "each rollout follows its own pair's milestones (+ the goal)");
+    }
 
     // An interrupted run (stopped after 10 DTAMP updates) resumed to 16 equals the uninterrupted one.
     let (mut cfg2, root2) = tiny("resume");
@@ -357,7 +408,7 @@ fn every_method_trains_and_evaluates_end_to_end() {
     let (mut cfg, root) = tiny("methods");
     cfg.train.lmp_steps = 6;
     cfg.train.dtamp_steps = 8;
-    cfg.eval.rollouts = 2;
+    cfg.eval.rollouts = Some(2);
     let expect = [
         (Method::DtampNoLmp, "DTAMP−LMP"),
         (Method::DtampNoRecon, "DTAMP−Recon"),
@@ -449,7 +500,7 @@ fn seeds_train_separately_and_are_compared_as_one_method() {
     // Play-LMP: the cheapest method with an evaluation.
     cfg.train.method = dtamp::config::Method::PlayLmp;
     cfg.train.lmp_steps = 4;
-    cfg.eval.rollouts = 2;
+    cfg.eval.rollouts = Some(2);
     let (runs, compare) = dtamp::train::pipeline::calvin_train_seeds(&cfg, &opts(&root, None, false), 2).unwrap();
     let names: Vec<String> = runs.iter().map(|r| r.run_dir.file_name().unwrap().to_string_lossy().into()).collect();
     assert_eq!(names, ["tiny-s3", "tiny-s4"], "runs are named by seed (opts seed 3)");

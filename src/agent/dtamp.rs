@@ -25,7 +25,6 @@ use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::collections::HashMap;
 use std::time::Instant;
 
 /// How the agent uses the milestone planner.
@@ -78,8 +77,8 @@ pub struct DtampAgent {
     slots: Vec<Option<Slot>>,
     rng: ChaCha8Rng,
     name: String,
-    /// `PlanMode::Recorded`: each pair's recorded milestone frames, keyed by its start frame.
-    recorded: HashMap<usize, Vec<Observation>>,
+    /// `PlanMode::Recorded`: each pair's recorded milestone frames, by `Episode::id`.
+    recorded: Vec<Vec<Observation>>,
 }
 
 impl DtampAgent {
@@ -106,12 +105,12 @@ impl DtampAgent {
             slots: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD7A3),
             name: name.to_string(),
-            recorded: HashMap::new(),
+            recorded: Vec::new(),
         }
     }
 
-    /// The recorded milestone frames of each pair (by start frame) for `PlanMode::Recorded`.
-    pub fn with_recorded(mut self, recorded: HashMap<usize, Vec<Observation>>) -> Self {
+    /// The recorded milestone frames of each pair (`recorded[Episode::id]`) for `PlanMode::Recorded`.
+    pub fn with_recorded(mut self, recorded: Vec<Vec<Observation>>) -> Self {
         self.recorded = recorded;
         self
     }
@@ -209,8 +208,13 @@ impl Agent for DtampAgent {
             self.slots.resize_with(slot + 1, || None);
         }
         let recorded = match self.mode {
-            PlanMode::Recorded => self.recorded.get(&episode.start).cloned().ok_or_else(|| {
-                anyhow!("recorded milestones: no recorded frames for the pair starting at frame {}", episode.start)
+            PlanMode::Recorded => self.recorded.get(episode.id).cloned().ok_or_else(|| {
+                anyhow!(
+                    "recorded milestones: no recorded frames for pair {} ({}→{})",
+                    episode.id,
+                    episode.start,
+                    episode.end
+                )
             })?,
             _ => Vec::new(),
         };

@@ -1,8 +1,8 @@
 //! Agents that act in the simulator toward a goal image: the DTAMP agent (plan milestones once,
 //! follow them with the actor and the frozen Play-LMP skill decoder; optionally re-plan; also the
 //! DTAMP−LMP and GCBC policies, whose actor outputs raw actions), the Play-LMP baseline (skills
-//! from the proposal prior) and a replay agent that re-executes a pair's recorded actions (a check
-//! of the harness, and the open-loop baseline).
+//! from the proposal prior), a replay agent that re-executes a pair's recorded actions (a check
+//! of the harness, and the open-loop baseline) and the trivial random and zero-motion agents.
 //!
 //! Agents are batched: the evaluator runs several rollouts in lockstep ("slots") and asks for one
 //! action per active slot per step, so the networks see batches instead of single frames.
@@ -12,6 +12,7 @@ pub mod milestones;
 pub mod play_lmp;
 pub mod replay;
 pub mod skill_replay;
+pub mod trivial;
 
 use crate::data::augment::normalize_chw;
 use crate::data::sampler::STATE_DIM;
@@ -39,9 +40,11 @@ impl Observation {
     }
 }
 
-/// The evaluation pair a rollout starts from (global dataset frames).
+/// The evaluation pair a rollout starts from: its position `id` in the evaluated pair list (what
+/// agents key their per-pair data by: pairs may share a start frame) and its global frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Episode {
+    pub id: usize,
     pub start: usize,
     pub end: usize,
 }

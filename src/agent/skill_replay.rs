@@ -21,7 +21,6 @@ use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::collections::HashMap;
 
 struct Slot {
     /// The recorded skills z_0, z_1, … of this pair.
@@ -34,8 +33,8 @@ pub struct SkillReplayAgent {
     policy: LmpPolicy,
     duration: usize,
     action: SkillAction,
-    /// Recorded skills per pair, keyed by the pair's start frame.
-    skills: HashMap<usize, Vec<Vec<f32>>>,
+    /// Recorded skills per pair, by its position in the evaluated pair list (`Episode::id`).
+    skills: Vec<Vec<Vec<f32>>>,
     slots: Vec<Option<Slot>>,
     rng: ChaCha8Rng,
     label: String,
@@ -54,14 +53,14 @@ impl SkillReplayAgent {
     ) -> Result<Self> {
         let duration = duration.max(1);
         let mut windows = Vec::new();
-        for p in pairs {
-            windows.extend(pair_windows(ds, p, duration)?.into_iter().map(|w| (p.start, w)));
+        for (id, p) in pairs.iter().enumerate() {
+            windows.extend(pair_windows(ds, p, duration)?.into_iter().map(|w| (id, w)));
         }
-        let mut skills: HashMap<usize, Vec<Vec<f32>>> = HashMap::new();
+        let mut skills: Vec<Vec<Vec<f32>>> = vec![Vec::new(); pairs.len()];
         for chunk in windows.chunks(64) {
             let w: Vec<(usize, usize)> = chunk.iter().map(|&(_, w)| w).collect();
-            for (&(start, _), z) in chunk.iter().zip(recognise(&policy, ds, &w)?) {
-                skills.entry(start).or_default().push(z);
+            for (&(id, _), z) in chunk.iter().zip(recognise(&policy, ds, &w)?) {
+                skills[id].push(z);
             }
         }
         Ok(SkillReplayAgent {
@@ -133,12 +132,9 @@ impl Agent for SkillReplayAgent {
         if self.slots.len() <= slot {
             self.slots.resize_with(slot + 1, || None);
         }
-        let skills = self
-            .skills
-            .get(&episode.start)
-            .cloned()
-            .filter(|z| !z.is_empty())
-            .ok_or_else(|| anyhow!("skill replay: pair starting at frame {} was not labelled", episode.start))?;
+        let skills = self.skills.get(episode.id).cloned().filter(|z| !z.is_empty()).ok_or_else(|| {
+            anyhow!("skill replay: pair {} ({}→{}) was not labelled", episode.id, episode.start, episode.end)
+        })?;
         self.slots[slot] = Some(Slot { skills, step: 0, hidden: None });
         Ok(())
     }

@@ -1,7 +1,8 @@
-//! Play data: the HDF5 store, the evaluation pair index and image resampling.
+//! Play data: the HDF5 store, the evaluation pair indexes, dataset statistics and image resampling.
 
 pub mod augment;
 pub mod index;
 pub mod resize;
 pub mod sampler;
+pub mod stats;
 pub mod store;

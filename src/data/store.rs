@@ -13,8 +13,9 @@ use hdf5::types::VarLenUnicode;
 use ndarray::{Array2, ArrayView2, ArrayView4, s};
 use std::path::{Path, PathBuf};
 
-/// Bump when the layout changes; readers refuse other versions.
-pub const SCHEMA_VERSION: u32 = 1;
+/// Bump when the layout changes; readers refuse other versions. Version 2: the teleoperator's skill
+/// windows, the executed commands beside the action labels, the window-pair index and the scene id.
+pub const SCHEMA_VERSION: u32 = 2;
 pub const META_FILE: &str = "dataset.h5";
 pub const FPS: u32 = 30;
 
@@ -24,7 +25,10 @@ pub enum StoreError {
     Hdf5 { file: String, message: String },
     #[error("{file}: missing dataset `{name}`")]
     Missing { file: String, name: String },
-    #[error("{file}: schema version {got}, this build reads version {want}")]
+    #[error(
+        "{file}: schema version {got}, this build reads version {want}: the play data changed; re-collect the \
+         dataset with `dtamp collect --out <new folder>` (or delete the folder and let `calvin-train` collect it)"
+    )]
     Schema { file: String, got: u32, want: u32 },
     #[error("{dir}: no {META_FILE}: the collection is incomplete (continue it with `dtamp collect --resume`)")]
     Incomplete { dir: String },
@@ -52,13 +56,17 @@ pub struct EpisodeData {
     pub scene_obs: Vec<[f64; SCENE_OBS_DIM]>,
     /// Absolute actions: the measured TCP pose (xyz, CALVIN Euler) of the next frame + gripper.
     pub actions: Vec<[f64; 7]>,
-    /// The relative actions sent to `Env::step`.
+    /// The relative action labels a learner imitates (`collect.action_label`).
     pub rel_actions: Vec<[f64; 7]>,
+    /// The relative actions really sent to `Env::step` (what a replay re-executes).
+    pub exec_actions: Vec<[f64; 7]>,
     /// L × S flat `SimState`s.
     pub sim_state: Vec<f64>,
     pub sim_state_len: usize,
     /// (first frame, last frame, task bit mask), frame indices local to the episode.
     pub annotations: Vec<(usize, usize, u64)>,
+    /// Every teleoperator window (skill attempt, put-down, idle motion), in order.
+    pub windows: Vec<Window>,
     /// Skills attempted in the episode.
     pub skills_attempted: usize,
 }
@@ -112,6 +120,7 @@ pub fn write_episode(dir: &Path, ep: &EpisodeData, deflate: u8) -> Result<PathBu
             ("scene_obs", rows(&ep.scene_obs)),
             ("actions", rows(&ep.actions)),
             ("rel_actions", rows(&ep.rel_actions)),
+            ("exec_actions", rows(&ep.exec_actions)),
         ] {
             let c = arr.ncols();
             f.new_dataset_builder().with_data(&arr).chunk((chunk_rows, c)).deflate(deflate).create(name).map_err(&e)?;
@@ -130,6 +139,7 @@ pub fn write_episode(dir: &Path, ep: &EpisodeData, deflate: u8) -> Result<PathBu
         )
         .expect("shape");
         f.new_dataset_builder().with_data(&ann).create("annotations").map_err(&e)?;
+        f.new_dataset_builder().with_data(&windows_array(&ep.windows)).create("windows").map_err(&e)?;
         for (name, v) in [
             ("schema_version", SCHEMA_VERSION as u64),
             ("skills_attempted", ep.skills_attempted as u64),
@@ -167,13 +177,110 @@ pub struct Pair {
     pub tasks: u64,
 }
 
+/// What the teleoperator did in a window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WindowKind {
+    /// An attempt at one CALVIN task (`Window::task`).
+    Task,
+    /// Putting a held block back on the table (part of play, not a CALVIN task).
+    PutDown,
+    /// Aimless motion between skills.
+    Idle,
+}
+
+impl WindowKind {
+    fn code(self) -> i64 {
+        match self {
+            WindowKind::Task => 0,
+            WindowKind::PutDown => 1,
+            WindowKind::Idle => 2,
+        }
+    }
+
+    fn from_code(c: i64) -> Option<WindowKind> {
+        match c {
+            0 => Some(WindowKind::Task),
+            1 => Some(WindowKind::PutDown),
+            2 => Some(WindowKind::Idle),
+            _ => None,
+        }
+    }
+}
+
+/// One teleoperator window: frames `start..end` (the state after its last action is frame `end`),
+/// the task the operator set out to do (for `WindowKind::Task`) and the oracle's verdict between
+/// frames `start` and `end` (task bit mask).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    pub start: usize,
+    pub end: usize,
+    pub kind: WindowKind,
+    pub task: Option<usize>,
+    pub done: u64,
+}
+
+impl Window {
+    /// Whether the oracle confirmed the intended task.
+    pub fn confirmed(&self) -> bool {
+        self.kind == WindowKind::Task && self.task.is_some_and(|t| self.done >> t & 1 == 1)
+    }
+
+    /// The window with its frames shifted by `offset` (local → global ids).
+    pub fn shifted(self, offset: usize) -> Window {
+        Window { start: self.start + offset, end: self.end + offset, ..self }
+    }
+}
+
+const WINDOW_COLS: usize = 5;
+
+fn windows_array(w: &[Window]) -> Array2<i64> {
+    Array2::from_shape_vec(
+        (w.len(), WINDOW_COLS),
+        w.iter()
+            .flat_map(|w| [w.start as i64, w.end as i64, w.kind.code(), w.task.map_or(-1, |t| t as i64), w.done as i64])
+            .collect(),
+    )
+    .expect("shape")
+}
+
+fn windows_from(v: &[i64], file: &Path) -> Result<Vec<Window>, StoreError> {
+    v.chunks(WINDOW_COLS)
+        .map(|r| {
+            let kind = WindowKind::from_code(r[2]).ok_or_else(|| StoreError::Invalid {
+                file: file.display().to_string(),
+                message: format!("`windows`: unknown window kind {}", r[2]),
+            })?;
+            let task = (r[3] >= 0).then_some(r[3] as usize).filter(|&t| t < TASKS.len());
+            Ok(Window { start: r[0] as usize, end: r[1] as usize, kind, task, done: r[4] as u64 })
+        })
+        .collect()
+}
+
+/// The identity of the scene compiled into this build (FNV-1a of its MJCF): a dataset's states only
+/// mean something in the scene they were recorded in.
+pub fn scene_id() -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in crate::sim::scene::SCENE_XML.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
 /// The contents of `dataset.h5`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Meta {
     pub episodes: Vec<EpisodeEntry>,
     /// (global start, global end, task mask) for every completed-task window.
     pub annotations: Vec<(usize, usize, u64)>,
+    /// Every teleoperator window of every episode, global frame ids.
+    pub windows: Vec<Window>,
+    /// The reference protocol's pairs: from every start frame (`eval.protocol = "reference"`).
     pub pairs: Vec<Pair>,
+    /// The primary protocol's pairs: one per (skill window, n) (`eval.protocol = "windows"`).
+    pub window_pairs: Vec<Pair>,
+    /// `scene_id()` of the build that collected the dataset.
+    pub scene_id: String,
     pub static_size: u32,
     pub gripper_size: u32,
     pub sim_state_len: usize,
@@ -218,13 +325,11 @@ pub fn write_meta(dir: &Path, m: &Meta) -> Result<(), StoreError> {
         )
         .expect("shape");
         f.new_dataset_builder().with_data(&ann).create("annotations").map_err(&e)?;
-        let pairs = Array2::from_shape_vec(
-            (m.pairs.len(), 4),
-            m.pairs.iter().flat_map(|p| [p.start as i64, p.end as i64, p.n_tasks as i64, p.tasks as i64]).collect(),
-        )
-        .expect("shape");
+        let pairs = pairs_array(&m.pairs);
         let prow = m.pairs.len().clamp(1, 4096);
         f.new_dataset_builder().with_data(&pairs).chunk((prow, 4)).deflate(4).create("pairs").map_err(&e)?;
+        f.new_dataset_builder().with_data(&pairs_array(&m.window_pairs)).create("window_pairs").map_err(&e)?;
+        f.new_dataset_builder().with_data(&windows_array(&m.windows)).create("windows").map_err(&e)?;
         for (name, v) in [
             ("schema_version", SCHEMA_VERSION as u64),
             ("static_size", m.static_size as u64),
@@ -240,11 +345,33 @@ pub fn write_meta(dir: &Path, m: &Meta) -> Result<(), StoreError> {
             f.new_attr::<u64>().create(name).map_err(&e)?.write_scalar(&v).map_err(&e)?;
         }
         write_vu(&f, "config", &m.config, &e)?;
+        write_vu(&f, "scene_id", &m.scene_id, &e)?;
         let names: Vec<&str> = TASKS.iter().map(|t| t.name).collect();
         write_vu(&f, "task_names", &names.join(","), &e)?;
         f.flush().map_err(&e)?;
     }
     std::fs::rename(&tmp, &path).map_err(|source| StoreError::Io { file: path.display().to_string(), source })
+}
+
+fn pairs_array(p: &[Pair]) -> Array2<i64> {
+    Array2::from_shape_vec(
+        (p.len(), 4),
+        p.iter().flat_map(|p| [p.start as i64, p.end as i64, p.n_tasks as i64, p.tasks as i64]).collect(),
+    )
+    .expect("shape")
+}
+
+fn pairs_from(v: &[i64]) -> Vec<Pair> {
+    v.chunks(4)
+        .map(|r| Pair { start: r[0] as usize, end: r[1] as usize, n_tasks: r[2] as u32, tasks: r[3] as u64 })
+        .collect()
+}
+
+fn attr_string(f: &hdf5::File, name: &str, file: &Path) -> Result<String, StoreError> {
+    f.attr(name)
+        .and_then(|a| a.read_scalar::<VarLenUnicode>())
+        .map(|v| v.as_str().to_string())
+        .map_err(|_| StoreError::Missing { file: file.display().to_string(), name: format!("attribute {name}") })
 }
 
 fn attr_u64(loc: &hdf5::Location, name: &str, file: &Path) -> Result<u64, StoreError> {
@@ -296,20 +423,17 @@ pub fn read_meta(dir: &Path) -> Result<Meta, StoreError> {
         .collect();
     let ann = read_i64_2d(&f, "annotations", &path, 3)?;
     let annotations = ann.chunks(3).map(|r| (r[0] as usize, r[1] as usize, r[2] as u64)).collect();
-    let pr = read_i64_2d(&f, "pairs", &path, 4)?;
-    let pairs = pr
-        .chunks(4)
-        .map(|r| Pair { start: r[0] as usize, end: r[1] as usize, n_tasks: r[2] as u32, tasks: r[3] as u64 })
-        .collect();
-    let config = f
-        .attr("config")
-        .and_then(|a| a.read_scalar::<VarLenUnicode>())
-        .map(|v| v.as_str().to_string())
-        .map_err(|_| StoreError::Missing { file: path.display().to_string(), name: "attribute config".into() })?;
+    let pairs = pairs_from(&read_i64_2d(&f, "pairs", &path, 4)?);
+    let window_pairs = pairs_from(&read_i64_2d(&f, "window_pairs", &path, 4)?);
+    let windows = windows_from(&read_i64_2d(&f, "windows", &path, WINDOW_COLS)?, &path)?;
+    let config = attr_string(&f, "config", &path)?;
     Ok(Meta {
         episodes,
         annotations,
+        windows,
         pairs,
+        window_pairs,
+        scene_id: attr_string(&f, "scene_id", &path)?,
         static_size: attr_u64(&f, "static_size", &path)? as u32,
         gripper_size: attr_u64(&f, "gripper_size", &path)? as u32,
         sim_state_len: attr_u64(&f, "sim_state_len", &path)? as usize,
@@ -345,6 +469,7 @@ pub fn read_episode(dir: &Path, index: usize) -> Result<EpisodeData, StoreError>
     let so = to_arr(read_rows("scene_obs", SCENE_OBS_DIM)?, SCENE_OBS_DIM);
     let ac = to_arr(read_rows("actions", 7)?, 7);
     let ra = to_arr(read_rows("rel_actions", 7)?, 7);
+    let xa = to_arr(read_rows("exec_actions", 7)?, 7);
     let st = dataset(&f, "sim_state", &path)?;
     let sim_state_len = st.shape().get(1).copied().unwrap_or(0);
     let static_size = attr_u64(&f, "static_size", &path)? as u32;
@@ -369,12 +494,14 @@ pub fn read_episode(dir: &Path, index: usize) -> Result<EpisodeData, StoreError>
         scene_obs: so.iter().map(|r| r.as_slice().try_into().expect("24")).collect(),
         actions: ac.iter().map(|r| r.as_slice().try_into().expect("7")).collect(),
         rel_actions: ra.iter().map(|r| r.as_slice().try_into().expect("7")).collect(),
+        exec_actions: xa.iter().map(|r| r.as_slice().try_into().expect("7")).collect(),
         sim_state: st.read_raw::<f64>().map_err(&e)?,
         sim_state_len,
         annotations: read_i64_2d(&f, "annotations", &path, 3)?
             .chunks(3)
             .map(|r| (r[0] as usize, r[1] as usize, r[2] as u64))
             .collect(),
+        windows: windows_from(&read_i64_2d(&f, "windows", &path, WINDOW_COLS)?, &path)?,
         skills_attempted: attr_u64(&f, "skills_attempted", &path)? as usize,
     })
 }
@@ -408,6 +535,7 @@ pub struct FrameLow {
     pub robot_obs: [f64; ROBOT_OBS_DIM],
     pub scene_obs: [f64; SCENE_OBS_DIM],
     pub rel_action: [f64; 7],
+    pub exec_action: [f64; 7],
     pub sim_state: Vec<f64>,
 }
 
@@ -421,7 +549,16 @@ impl Dataset {
             let path = dir.join(episode_file_name(ep.index));
             let f = hdf5::File::open(&path).map_err(h5err(&path))?;
             check_schema(&f, &path)?;
-            for name in ["rgb_static", "rgb_gripper", "robot_obs", "scene_obs", "actions", "rel_actions", "sim_state"] {
+            for name in [
+                "rgb_static",
+                "rgb_gripper",
+                "robot_obs",
+                "scene_obs",
+                "actions",
+                "rel_actions",
+                "exec_actions",
+                "sim_state",
+            ] {
                 dataset(&f, name, &path)?;
             }
             let frames = attr_u64(&f, "frames", &path)? as usize;
@@ -494,6 +631,7 @@ impl Dataset {
                 robot_obs: e.robot_obs[i],
                 scene_obs: e.scene_obs[i],
                 rel_action: e.rel_actions[i],
+                exec_action: e.exec_actions[i],
                 sim_state: e.sim_state[i * sl..(i + 1) * sl].to_vec(),
             });
         }
@@ -508,26 +646,38 @@ impl Dataset {
             robot_obs: row("robot_obs")?.try_into().map_err(|_| self.bad(&path, "robot_obs"))?,
             scene_obs: row("scene_obs")?.try_into().map_err(|_| self.bad(&path, "scene_obs"))?,
             rel_action: row("rel_actions")?.try_into().map_err(|_| self.bad(&path, "rel_actions"))?,
+            exec_action: row("exec_actions")?.try_into().map_err(|_| self.bad(&path, "exec_actions"))?,
             sim_state: row("sim_state")?,
         })
     }
 
-    /// The recorded relative actions of frames `start..end`, which must lie in one episode (one
-    /// read instead of one per frame).
+    /// The recorded relative action labels of frames `start..end`, which must lie in one episode
+    /// (one read instead of one per frame).
     pub fn rel_actions(&self, start: usize, end: usize) -> Result<Vec<[f64; 7]>, StoreError> {
+        self.action_rows("rel_actions", start, end)
+    }
+
+    /// The relative actions really executed at frames `start..end` (one episode): replaying them
+    /// from `sim_state[start]` reproduces the recording bit for bit.
+    pub fn exec_actions(&self, start: usize, end: usize) -> Result<Vec<[f64; 7]>, StoreError> {
+        self.action_rows("exec_actions", start, end)
+    }
+
+    fn action_rows(&self, name: &str, start: usize, end: usize) -> Result<Vec<[f64; 7]>, StoreError> {
         let (k, i) = self.locate(start).ok_or_else(|| self.out_of_range(start))?;
         let n = end.saturating_sub(start);
         if i + n > self.meta.episodes[k].len {
             return Err(self.out_of_range(end - 1));
         }
         if let Some(ram) = &self.ram {
-            return Ok(ram[k].rel_actions[i..i + n].to_vec());
+            let rows = if name == "rel_actions" { &ram[k].rel_actions } else { &ram[k].exec_actions };
+            return Ok(rows[i..i + n].to_vec());
         }
         let path = self.dir.join(episode_file_name(self.meta.episodes[k].index));
-        let d = dataset(&self.files[k], "rel_actions", &path)?;
+        let d = dataset(&self.files[k], name, &path)?;
         let a = d.read_slice::<f64, _, ndarray::Ix2>(s![i..i + n, ..]).map_err(h5err(&path))?;
         if a.ncols() != 7 {
-            return Err(self.bad(&path, "rel_actions"));
+            return Err(self.bad(&path, name));
         }
         Ok(a.rows().into_iter().map(|r| std::array::from_fn(|c| r[c])).collect())
     }

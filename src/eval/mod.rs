@@ -1,5 +1,7 @@
 //! `dtamp evaluate`: goal-image chains that imply 1, 2 and 3 tasks, from the validation index of
-//! the run's dataset, scored by the task oracle; reports in `runs/<run>/eval/`.
+//! the run's dataset (or another's: held-out evaluation), scored by the task oracle, under the
+//! windows or the reference protocol; reports in `runs/<run>/eval/`. The trivial agents (random,
+//! zero, replay) need no run.
 //! `dtamp dump-milestones`: decoded milestone strips and rollout GIFs.
 
 pub mod compare;
@@ -12,8 +14,9 @@ use crate::agent::milestones::TrackerParams;
 use crate::agent::play_lmp::PlayLmpAgent;
 use crate::agent::replay::ReplayAgent;
 use crate::agent::skill_replay::SkillReplayAgent;
+use crate::agent::trivial::{RandomAgent, ZeroAgent};
 use crate::agent::{Agent, Observation, recorded_observation};
-use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder};
+use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder, Protocol, REFERENCE_ROLLOUTS};
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::{PlannerConfig, SamplerKind};
 use crate::nn::lmp::SkillAction;
@@ -28,12 +31,19 @@ use std::time::Instant;
 /// Command-line overrides of `[eval]`.
 #[derive(Debug, Clone)]
 pub struct EvalOpts {
-    /// The training run (`runs/<name>`); its config names the dataset.
-    pub run: PathBuf,
-    /// Report folder (default: `<run>/eval`, or `<run>/eval-<agent>` for other agents).
+    /// The training run (`runs/<name>`); its config names the dataset. The trivial agents (random,
+    /// zero, replay) need none: then the dataset's own configuration is used.
+    pub run: Option<PathBuf>,
+    /// Report folder (default: `<run>/eval`, or `<run>/eval-<agent>` for other agents; without a
+    /// run `runs/baselines/<dataset>/<agent>`).
     pub out: Option<PathBuf>,
     /// Dataset folder (default: the run's `train.dataset`).
     pub dataset: Option<PathBuf>,
+    /// Held-out evaluation: score the run on this dataset's validation pairs (checked to come from
+    /// the same scene and controller).
+    pub pairs_from: Option<PathBuf>,
+    /// Overrides `eval.protocol`.
+    pub protocol: Option<Protocol>,
     pub rollouts: Option<usize>,
     pub tasks: Option<Vec<usize>>,
     pub agent: Option<AgentKind>,
@@ -55,9 +65,11 @@ impl EvalOpts {
     /// The run's own `[eval]` settings, nothing overridden, on `device` (no progress bars).
     pub fn new(run: PathBuf, seed: u64, device: Device) -> EvalOpts {
         EvalOpts {
-            run,
+            run: Some(run),
             out: None,
             dataset: None,
+            pairs_from: None,
+            protocol: None,
             rollouts: None,
             tasks: None,
             agent: None,
@@ -130,7 +142,10 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
         e.skill_action = a;
     }
     if let Some(n) = o.rollouts {
-        e.rollouts = n;
+        e.rollouts = Some(n);
+    }
+    if let Some(p) = o.protocol {
+        e.protocol = p;
     }
     if let Some(order) = o.pair_order {
         e.pair_order = order;
@@ -144,7 +159,7 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     if let Some(w) = o.workers {
         e.workers = w;
     }
-    if e.rollouts == 0 {
+    if e.rollouts == Some(0) {
         bail!("--rollouts must be ≥ 1");
     }
     if let Some(n) = e.tasks.iter().find(|n| !(1..=3).contains(*n)) {
@@ -173,37 +188,99 @@ fn round_robin_by_task(pairs: &[Pair], k: usize) -> Vec<Pair> {
     out
 }
 
-/// Up to `e.rollouts` validation pairs per number of tasks, in the configured order; an error
-/// names the dataset when the index has none for a requested number.
+/// The validation pairs of `e.protocol`, per number of tasks: every window pair (or `e.rollouts`
+/// of them, spread evenly over the index), or the reference protocol's pairs in `e.pair_order`;
+/// an error names the dataset when the index has none for a requested number.
 /// With `only_task`, only pairs whose targets include that task (an unknown name is an error).
 pub fn select_pairs(ds: &Dataset, e: &EvalConfig, only_task: Option<&str>) -> Result<Vec<Pair>> {
     let only = only_task.map(crate::sim::tasks::task_id).transpose()?;
+    let index = match e.protocol {
+        Protocol::Windows => &ds.meta.window_pairs,
+        Protocol::Reference => &ds.meta.pairs,
+    };
     let mut out = Vec::new();
     for &n in &e.tasks {
-        // The index is sorted by (tasks, length, start): shortest first, as the reference runs them.
-        let all: Vec<Pair> = ds
-            .meta
-            .pairs
+        // The window index is sorted by (n, start); the reference index by (n, length, start):
+        // shortest first, as the reference runs them.
+        let all: Vec<Pair> = index
             .iter()
             .copied()
             .filter(|p| p.n_tasks as usize == n && only.is_none_or(|t| TaskSet(p.tasks).contains(t)))
             .collect();
         if all.is_empty() {
             bail!(
-                "{}: the validation index holds no pair with exactly {n} task{}{} (collect more validation episodes)",
+                "{}: the {} index holds no pair with exactly {n} task{}{} (collect more validation play)",
                 ds.dir.join(crate::data::store::META_FILE).display(),
+                e.protocol.name(),
                 if n > 1 { "s" } else { "" },
                 only_task.map(|t| format!(" including {t}")).unwrap_or_default()
             );
         }
-        let k = e.rollouts.min(all.len());
-        match e.pair_order {
-            PairOrder::PerTask if n == 1 => out.extend(round_robin_by_task(&all, k)),
-            PairOrder::Shortest | PairOrder::PerTask => out.extend_from_slice(&all[..k]),
-            PairOrder::Spread => out.extend((0..k).map(|i| all[i * all.len() / k])),
+        match e.protocol {
+            Protocol::Windows => {
+                let k = e.rollouts.unwrap_or(all.len()).min(all.len());
+                out.extend((0..k).map(|i| all[i * all.len() / k]));
+            }
+            Protocol::Reference => {
+                let k = e.rollouts.unwrap_or(REFERENCE_ROLLOUTS).min(all.len());
+                match e.pair_order {
+                    PairOrder::PerTask if n == 1 => out.extend(round_robin_by_task(&all, k)),
+                    PairOrder::Shortest | PairOrder::PerTask => out.extend_from_slice(&all[..k]),
+                    PairOrder::Spread => out.extend((0..k).map(|i| all[i * all.len() / k])),
+                }
+            }
         }
     }
     Ok(out)
+}
+
+/// Refuses a dataset whose states or images a run (or this build) cannot use, naming the
+/// difference: another scene, another controller, another image size or state layout.
+pub fn check_compatible(run_cfg: &Config, ds: &Dataset, what: &str) -> Result<()> {
+    let file = ds.dir.join(crate::data::store::META_FILE);
+    let ours = crate::data::store::scene_id();
+    if ds.meta.scene_id != ours {
+        bail!(
+            "{}: {what} was recorded in another scene (scene id {}; this build's scene is {ours})",
+            file.display(),
+            ds.meta.scene_id
+        );
+    }
+    let theirs = Config::from_toml_str(&ds.meta.config, &format!("{} (attribute config)", file.display()))
+        .with_context(|| format!("{}: the generating configuration of {what}", file.display()))?;
+    let (a, b) = (&run_cfg.sim, &theirs.sim);
+    let diffs: Vec<String> = [
+        ("substeps", a.substeps as f64, b.substeps as f64),
+        ("max_rel_pos", a.max_rel_pos, b.max_rel_pos),
+        ("max_rel_orn", a.max_rel_orn, b.max_rel_orn),
+        ("max_joint_vel", a.max_joint_vel, b.max_joint_vel),
+        ("ik_iterations", a.ik_iterations as f64, b.ik_iterations as f64),
+        ("ik_damping", a.ik_damping, b.ik_damping),
+        ("ik_null_gain", a.ik_null_gain, b.ik_null_gain),
+        ("settle_steps", a.settle_steps as f64, b.settle_steps as f64),
+    ]
+    .into_iter()
+    .filter(|(_, x, y)| x != y)
+    .map(|(k, x, y)| format!("sim.{k} = {y} (the run's: {x})"))
+    .chain((a.workspace_min != b.workspace_min || a.workspace_max != b.workspace_max).then(|| {
+        format!(
+            "sim.workspace = {:?}..{:?} (the run's: {:?}..{:?})",
+            b.workspace_min, b.workspace_max, a.workspace_min, a.workspace_max
+        )
+    }))
+    .collect();
+    if !diffs.is_empty() {
+        bail!("{}: {what} was recorded with another controller: {}", file.display(), diffs.join(", "));
+    }
+    if ds.meta.static_size != run_cfg.collect.static_size {
+        bail!(
+            "{}: {what} stores {} px static images, the run was trained on {} px (collect.static_size)",
+            file.display(),
+            ds.meta.static_size,
+            run_cfg.collect.static_size
+        );
+    }
+    Ok(())
 }
 
 /// The planner settings at evaluation: the network config's, with the `[eval]` ablations applied.
@@ -278,6 +355,8 @@ pub fn agent_label(method: Method, kind: AgentKind) -> String {
         AgentKind::Gcbc => "GCBC".into(),
         AgentKind::PlayLmp => "Play-LMP".into(),
         AgentKind::Replay => "replay (open loop)".into(),
+        AgentKind::Random => "random".into(),
+        AgentKind::Zero => "zero (no motion)".into(),
         AgentKind::SkillReplay => "skill replay (recorded skills, closed loop)".into(),
         AgentKind::Dtamp => base.into(),
         AgentKind::DtampReplan => format!("{base} + Replanning"),
@@ -298,32 +377,38 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) 
         AgentKind::DtampReplan => PlanMode::Replan,
         AgentKind::DtampRecorded => PlanMode::Recorded,
         AgentKind::DtampNoPlanner | AgentKind::Gcbc => PlanMode::None,
-        AgentKind::Dtamp | AgentKind::Replay | AgentKind::PlayLmp | AgentKind::SkillReplay => PlanMode::Once,
+        AgentKind::Dtamp
+        | AgentKind::Replay
+        | AgentKind::PlayLmp
+        | AgentKind::SkillReplay
+        | AgentKind::Random
+        | AgentKind::Zero => PlanMode::Once,
     };
     DtampAgent::new(policy, planner, tracker_params(e), mode, e.skill_action, seed, label)
 }
 
-/// Each pair's recorded frames start + kD (k ≥ 1, before its end) as milestone observations.
-fn recorded_milestones(
+/// Each pair's recorded frames start + kD (k ≥ 1, before its end) as milestone observations, in
+/// pair order (`Episode::id`).
+pub fn recorded_milestones(
     ds: &Dataset,
     pairs: &[Pair],
     mode: crate::nn::config::ObsMode,
     spacing: usize,
-) -> Result<std::collections::HashMap<usize, Vec<Observation>>> {
+) -> Result<Vec<Vec<Observation>>> {
     pairs
         .iter()
         .map(|p| {
             let frames = (p.start + spacing.max(1)..p.end).step_by(spacing.max(1));
-            Ok((p.start, frames.map(|f| recorded_observation(ds, mode, f)).collect::<Result<Vec<_>>>()?))
+            frames.map(|f| recorded_observation(ds, mode, f)).collect::<Result<Vec<_>>>()
         })
         .collect()
 }
 
-/// The replay agent for `pairs` (their recorded actions, read from the dataset).
+/// The replay agent for `pairs` (the actions executed at their frames, read from the dataset).
 pub fn replay_agent(ds: &Dataset, pairs: &[Pair]) -> Result<ReplayAgent> {
     let mut actions = vec![[0.0; 7]; ds.frames()];
     for p in pairs {
-        actions[p.start..p.end].copy_from_slice(&ds.rel_actions(p.start, p.end)?);
+        actions[p.start..p.end].copy_from_slice(&ds.exec_actions(p.start, p.end)?);
     }
     Ok(ReplayAgent::new(actions))
 }
@@ -341,21 +426,56 @@ pub fn specs(pairs: &[Pair], e: &EvalConfig, keep: usize) -> Vec<RolloutSpec> {
         .collect()
 }
 
+/// The configuration an evaluation runs with and where its pairs come from: the run's, or for a
+/// trivial agent without a run the dataset's own generating configuration.
+fn eval_setup(o: &EvalOpts) -> Result<(Config, PathBuf)> {
+    let pairs_dir = o.pairs_from.clone().or_else(|| o.dataset.clone());
+    match &o.run {
+        Some(run) => {
+            let cfg = crate::train::run::run_config(run)?;
+            let dir = pairs_dir.unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
+            Ok((cfg, dir))
+        }
+        None => {
+            let agent = o.agent.unwrap_or(AgentKind::Dtamp);
+            if !agent.is_trivial() {
+                bail!("--agent {}: needs a trained run (--run runs/NAME)", agent.name());
+            }
+            let Some(dir) = pairs_dir else {
+                bail!("--agent {} without --run needs the dataset to score (--dataset DIR)", agent.name())
+            };
+            let meta = crate::data::store::read_meta(&dir)?;
+            let file = dir.join(crate::data::store::META_FILE);
+            let mut cfg = Config::from_toml_str(&meta.config, &format!("{} (attribute config)", file.display()))?;
+            cfg.train.dataset = dir.display().to_string();
+            cfg.eval.agent = agent;
+            Ok((cfg, dir))
+        }
+    }
+}
+
 /// Runs the evaluation and writes the report; returns it.
 pub fn evaluate(o: &EvalOpts) -> Result<Report> {
-    // The replay agent needs no trained run: with --dataset, the embedded default settings do.
-    let cfg = match crate::train::run::run_config(&o.run) {
-        Ok(c) => c,
-        Err(_) if o.agent == Some(AgentKind::Replay) && o.dataset.is_some() => Config::default_cpu(),
-        Err(e) => return Err(e),
-    };
+    let (cfg, data_dir) = eval_setup(o)?;
     let e = eval_config(&cfg, o)?;
-    let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
-    let ds = Dataset::open(&data_dir).with_context(|| format!("the evaluation dataset of {}", o.run.display()))?;
+    let ds = Dataset::open(&data_dir).with_context(|| match &o.run {
+        Some(r) => format!("the evaluation dataset of {}", r.display()),
+        None => "the evaluation dataset".to_string(),
+    })?;
+    let what = if o.pairs_from.is_some() { "the held-out dataset" } else { "the evaluation dataset" };
+    check_compatible(&cfg, &ds, what)?;
     let pairs = select_pairs(&ds, &e, o.only_task.as_deref())?;
-    // Another pair order than the run's is another protocol: its own label and report folder.
-    let order: Vec<String> =
-        (e.pair_order != cfg.eval.pair_order).then(|| format!("pairs {}", e.pair_order.name())).into_iter().collect();
+    // Another protocol or pair order than the run's is another benchmark: its own label and folder.
+    let mut protocol: Vec<String> = Vec::new();
+    if e.protocol != cfg.eval.protocol {
+        protocol.push(format!("{} protocol", e.protocol.name()));
+    }
+    if e.protocol == Protocol::Reference && e.pair_order != cfg.eval.pair_order {
+        protocol.push(format!("pairs {}", e.pair_order.name()));
+    }
+    if let Some(d) = &o.pairs_from {
+        protocol.push(format!("pairs from {}", dir_name(d)));
+    }
     let mut cfg = cfg;
     cfg.eval = e.clone();
     if let Some(p) = o.random_action_prob {
@@ -364,20 +484,26 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
         }
         cfg.sim.random_action_prob = p;
     }
-    let t0 = Instant::now();
     let method = cfg.train.method;
+    let run = o.run.as_deref();
+    let needs_run = || run.ok_or_else(|| anyhow::anyhow!("--agent {}: needs a trained run (--run)", e.agent.name()));
+    let mut obs = None;
     let (mut agent, gifs, variant): (Box<dyn Agent>, usize, Vec<String>) = match e.agent {
-        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, order),
+        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, protocol),
+        AgentKind::Random => (Box::new(RandomAgent::new(o.seed)), 0, protocol),
+        AgentKind::Zero => (Box::new(ZeroAgent::default()), 0, protocol),
         AgentKind::PlayLmp => {
-            let (run_cfg, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
-            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(order).collect();
+            let (run_cfg, policy) = crate::train::run::load_lmp(needs_run()?, &o.device)?;
+            obs = Some(policy.nn.obs);
+            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(protocol).collect();
             let mut agent = PlayLmpAgent::new(policy, e.skill_duration, e.skill_action, o.seed);
             agent.set_label(with_variant(agent_label(method, e.agent), &variant));
             (Box::new(agent), e.gif_rollouts, variant)
         }
         AgentKind::SkillReplay => {
-            let (run_cfg, policy) = crate::train::run::load_lmp(&o.run, &o.device)?;
-            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(order).collect();
+            let (run_cfg, policy) = crate::train::run::load_lmp(needs_run()?, &o.device)?;
+            obs = Some(policy.nn.obs);
+            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(protocol).collect();
             let label = with_variant(agent_label(method, e.agent), &variant);
             let agent = SkillReplayAgent::new(policy, &ds, &pairs, e.skill_duration, e.skill_action, o.seed, &label)?;
             (Box::new(agent), e.gif_rollouts, variant)
@@ -387,22 +513,24 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
         | AgentKind::DtampNoPlanner
         | AgentKind::DtampRecorded
         | AgentKind::Gcbc => {
-            let (run_cfg, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
+            let run = needs_run()?;
+            let (run_cfg, policy) = crate::train::run::load_policy(run, &o.device)?;
             if e.agent == AgentKind::Gcbc && method != Method::Gcbc {
                 bail!(
                     "{}: --agent gcbc needs a run trained with --method gcbc (this one: {})",
-                    o.run.display(),
+                    run.display(),
                     method.name()
                 );
             }
             if method == Method::Gcbc && e.agent != AgentKind::Gcbc {
-                bail!("{}: a gcbc run has no planner or skills; evaluate it with --agent gcbc", o.run.display());
+                bail!("{}: a gcbc run has no planner or skills; evaluate it with --agent gcbc", run.display());
             }
             let variant = planner_variant(&policy.nn.planner, policy.nn.diffusion.steps, &e, &run_cfg.eval);
             let variant = if e.agent == AgentKind::Gcbc { vec![] } else { variant };
-            let variant: Vec<String> = variant.into_iter().chain(order).collect();
+            let variant: Vec<String> = variant.into_iter().chain(protocol).collect();
             let label = with_variant(agent_label(method, e.agent), &variant);
             let obs_mode = policy.nn.obs;
+            obs = Some(obs_mode);
             let mut agent = dtamp_agent(policy, &e, o.seed, &label);
             if e.agent == AgentKind::DtampRecorded {
                 agent = agent.with_recorded(recorded_milestones(&ds, &pairs, obs_mode, e.skill_duration)?);
@@ -410,35 +538,49 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
             (Box::new(agent), e.gif_rollouts, variant)
         }
     };
-    // The report's label: the agent, and the robustness experiment's noise level when there is one
-    // (so that `compare` keeps runs at different p apart).
+    // The report's label: the agent (with its variant), and the robustness experiment's noise level
+    // when there is one (so that `compare` keeps runs at different p apart).
     let p = cfg.sim.random_action_prob;
-    let label = if p > 0.0 { format!("{} [random actions p = {p}]", agent.name()) } else { agent.name().to_string() };
-    println!(
-        "evaluating {label} on {} pairs ({} per number of tasks at most) from {}",
-        pairs.len(),
-        e.rollouts,
-        data_dir.display()
-    );
+    let name = with_variant(agent.name().to_string(), if e.agent.is_trivial() { &variant } else { &[] });
+    let label = if p > 0.0 { format!("{name} [random actions p = {p}]") } else { name };
+    let out = match (&o.out, run) {
+        (Some(out), _) => out.clone(),
+        (None, Some(run)) => default_out(run, e.agent, method, &variant, p),
+        (None, None) => {
+            default_out(&Path::new("runs/baselines").join(dir_name(&data_dir)), e.agent, method, &variant, p)
+        }
+    };
+    // The output folder is made (and must be writable) before the rollouts, not after them.
+    std::fs::create_dir_all(&out).with_context(|| format!("creating the report folder {}", out.display()))?;
+    report::atomic_write(&out.join(".writable"), b"").with_context(|| format!("{} is not writable", out.display()))?;
+    let _ = std::fs::remove_file(out.join(".writable"));
+    println!("evaluating {label} on {} {} pairs from {}", pairs.len(), e.protocol.name(), data_dir.display());
+    let t0 = Instant::now();
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, gifs), agent.as_mut(), o.show_progress)?;
-    let out = o.out.clone().unwrap_or_else(|| default_out(&o.run, e.agent, method, &variant, p));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     for (i, r) in records.iter().filter(|r| !r.frames.is_empty()).enumerate() {
         dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, ds.meta.static_size)?;
     }
-    let report = Report::new(
+    let run_name = run.map_or_else(|| "(none)".to_string(), |r| r.display().to_string());
+    let mut report = Report::new(
         &label,
-        &o.run.display().to_string(),
+        &run_name,
         &data_dir.display().to_string(),
         o.seed,
         &e,
         strip_frames(records),
         t0.elapsed().as_secs_f64(),
     );
+    report.obs = obs.map(|m| m.name().to_string());
+    report.held_out = o.pairs_from.is_some();
     report.write(&out)?;
     println!("{}", summary_line(&report));
     println!("report: {}", out.join("report.md").display());
     Ok(report)
+}
+
+/// The last component of a folder path (for labels and folder names).
+fn dir_name(p: &Path) -> String {
+    p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().to_string())
 }
 
 /// `<run>/eval` for the run's own agent, else `<run>/eval-<agent>[-<variant>][-p<prob>]`.
@@ -511,7 +653,7 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
     }
     let mut e = cfg.eval.clone();
     e.tasks = vec![o.tasks];
-    e.rollouts = o.pairs;
+    e.rollouts = Some(o.pairs);
     if !matches!(e.agent, AgentKind::Dtamp | AgentKind::DtampReplan) {
         e.agent = AgentKind::Dtamp;
     }

@@ -87,17 +87,37 @@ pub struct MilestoneSummary {
     pub median_closest_timeout: Option<f64>,
 }
 
+/// One task's line of the one-task table (all 34 tasks, also those without pairs).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TaskRow {
+    pub task: String,
+    pub pairs: usize,
+    pub successes: usize,
+    pub rate: f64,
+    /// Fewer than `FEW_PAIRS` pairs: the rate says little.
+    pub few: bool,
+}
+
+/// A task with fewer one-task pairs than this is flagged in the per-task table.
+pub const FEW_PAIRS: usize = 5;
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     pub agent: String,
     pub run: String,
     pub dataset: String,
+    /// Whether `dataset` is not the run's own (held-out evaluation, `--pairs-from`).
+    pub held_out: bool,
+    /// The observation mode of the agent's networks ("rgb" or "state"; absent for trivial agents).
+    pub obs: Option<String>,
     pub seed: u64,
     /// The `[eval]` settings used.
     pub eval: crate::config::EvalConfig,
     pub by_tasks: Vec<TaskCountSummary>,
     /// Per target task: rollouts that asked for it, and how often it held at the end.
     pub by_task: BTreeMap<String, Rate>,
+    /// One-task pairs per task, every one of the 34 tasks in task order.
+    pub one_task: Vec<TaskRow>,
     /// Mean planning time per plan (ms) and plans per rollout.
     pub plan_ms: f64,
     pub plans_per_rollout: f64,
@@ -167,6 +187,23 @@ impl Report {
                 median_closest_timeout: closest.get(closest.len() / 2).copied(),
             }
         });
+        let one_task = crate::sim::tasks::TASKS
+            .iter()
+            .map(|t| {
+                let rs: Vec<&RolloutRecord> = rollouts
+                    .iter()
+                    .filter(|r| r.n_tasks == 1 && r.tasks.first().is_some_and(|n| n == t.name))
+                    .collect();
+                let k = rs.iter().filter(|r| r.success).count();
+                TaskRow {
+                    task: t.name.to_string(),
+                    pairs: rs.len(),
+                    successes: k,
+                    rate: if rs.is_empty() { 0.0 } else { k as f64 / rs.len() as f64 },
+                    few: rs.len() < FEW_PAIRS,
+                }
+            })
+            .collect();
         let plans: usize = rollouts.iter().map(|r| r.plans).sum();
         let plan_s: f64 = rollouts.iter().map(|r| r.plan_s).sum();
         let steps: usize = rollouts.iter().map(|r| r.steps).sum::<usize>().max(1);
@@ -174,10 +211,13 @@ impl Report {
             agent: agent.to_string(),
             run: run.to_string(),
             dataset: dataset.to_string(),
+            held_out: false,
+            obs: None,
             seed,
             eval: eval.clone(),
             by_tasks,
             by_task: tally.into_iter().map(|(k, (s, n))| (k, Rate::of(s, n))).collect(),
+            one_task,
             plan_ms: if plans > 0 { 1e3 * plan_s / plans as f64 } else { 0.0 },
             plans_per_rollout: plans as f64 / rollouts.len().max(1) as f64,
             act_ms: rollouts.iter().map(|r| r.act_ms * r.steps as f64).sum::<f64>() / steps as f64,
@@ -192,13 +232,20 @@ impl Report {
     /// The Markdown report.
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "# Evaluation: {}\n\nRun `{}`, dataset `{}`, seed {}, milestone rule `{:?}`, sampler `{:?}`, δ = {}, \
-             τ_lim = {}, skill duration {}.\n\n## Success by number of tasks\n\n\
+            "# Evaluation: {}\n\nProtocol `{}`{}, run `{}`, dataset `{}`{}, seed {}, milestone rule `{:?}`, sampler \
+             `{:?}`, δ = {}, τ_lim = {}, skill duration {}.\n\n## Success by number of tasks\n\n\
              | tasks | rollouts | success | 95 % CI | tasks done ¹ | avg. length | steps to goal (successes) | \
              horizon |\n|---|---|---|---|---|---|---|---|\n",
             self.agent,
+            self.eval.protocol.name(),
+            if self.eval.protocol == crate::config::Protocol::Windows {
+                " (one pair per skill window and number of tasks: every rollout its own event)"
+            } else {
+                " (pairs from every start frame: rollouts of one task event are correlated, the interval is optimistic)"
+            },
             self.run,
             self.dataset,
+            if self.held_out { " (held out)" } else { "" },
             self.seed,
             self.eval.milestone_rule,
             self.eval.sampler,
@@ -241,6 +288,22 @@ impl Report {
               MuJoCo scene.\n\n| method | 1 task | 2 tasks | 3 tasks |\n|---|---|---|---|\n";
         for (name, v) in PAPER_TABLE3 {
             s += &format!("| {name} | {:.1} % | {:.1} % | {:.1} % |\n", v[0], v[1], v[2]);
+        }
+        if self.one_task.iter().any(|r| r.pairs > 0) {
+            s += &format!(
+                "\n## One-task pairs per task\n\nAll 34 tasks; † marks tasks with fewer than {FEW_PAIRS} pairs.\n\n\
+                 | task | pairs | successes | success |\n|---|---|---|---|\n"
+            );
+            for r in &self.one_task {
+                s += &format!(
+                    "| {}{} | {} | {} | {} |\n",
+                    r.task,
+                    if r.few { " †" } else { "" },
+                    r.pairs,
+                    r.successes,
+                    if r.pairs > 0 { format!("{:.0} %", 100.0 * r.rate) } else { "–".into() }
+                );
+            }
         }
         s += "\n## Success per target task\n\n| task | rollouts | held at the end |\n|---|---|---|\n";
         for (name, r) in &self.by_task {

@@ -211,7 +211,7 @@ fn rollouts(
             for ((idx, slot, _, _), b) in starting.into_iter().zip(begun) {
                 let spec = specs[idx];
                 let b = b.map_err(job_error).with_context(|| format!("resetting to pair {:?}", spec.pair))?;
-                let episode = Episode { start: spec.pair.start, end: spec.pair.end };
+                let episode = Episode { id: idx, start: spec.pair.start, end: spec.pair.end };
                 agent.begin(slot, episode, &b.start, &b.goal)?;
                 let frames = if spec.keep_frames { vec![b.start.image.clone()] } else { vec![] };
                 active.push((

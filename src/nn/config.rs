@@ -42,6 +42,15 @@ pub enum ObsMode {
     State,
 }
 
+impl ObsMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            ObsMode::Rgb => "rgb",
+            ObsMode::State => "state",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct NnConfig {

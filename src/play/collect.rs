@@ -1,20 +1,24 @@
-//! Play-data collection: long continuous episodes of scripted teleoperation (random feasible
-//! tasks one after another, no resets in between, play-like variation, failed attempts left in),
-//! recorded frame by frame and written to the HDF5 store by an `EnvPool`.
+//! Play-data collection: long continuous episodes of scripted teleoperation (feasible tasks one
+//! after another, the least practised first, no resets in between, play-like variation, failed
+//! attempts left in), recorded frame by frame and written to the HDF5 store by an `EnvPool`.
+//! `frames` of training play, then `validation_frames` of validation play in episodes of its own.
 
-use super::skills::{Actuator, Ctx, Plan, Style, Teleop, plan, plan_put_down};
+use super::pair_starts;
+use super::skills::{Ctx, Plan, plan, plan_put_down};
 use super::symbolic::Loc;
-use crate::config::{CollectConfig, Config};
-use crate::data::index::episode_pairs;
+use super::teleop::{Actuator, Style, Teleop};
+use crate::config::{ActionLabel, CollectConfig, Config};
+use crate::data::index::{episode_pairs, window_pairs};
 use crate::data::resize::Resizer;
 use crate::data::store::{
-    EpisodeData, EpisodeEntry, Meta, StoreError, complete_episodes, read_episode, write_episode, write_meta,
+    EpisodeData, EpisodeEntry, Meta, StoreError, Window, WindowKind, complete_episodes, read_episode, scene_id,
+    write_episode, write_meta,
 };
-use crate::sim::env::{Articulation, Images, sample_block_poses};
+use crate::sim::env::{Articulation, Images, Surface, sample_block_poses_on};
 use crate::sim::noise::RandomActions;
 use crate::sim::pool::{EnvFactory, EnvPool};
-use crate::sim::tasks::{SceneInfo, TASKS, completed_tasks};
-use crate::sim::{Env, Scene, SimError, SimState};
+use crate::sim::tasks::{Door, Predicate, SceneInfo, TASKS, completed_tasks};
+use crate::sim::{Block, Env, Scene, SimError, SimState, TableLink};
 use anyhow::{Context, Result, bail};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,6 +45,8 @@ struct Recorder<'a> {
     progress: &'a Progress,
     /// The robustness experiment's random actions (`sim.random_action_prob`).
     noise: RandomActions,
+    label: ActionLabel,
+    scale: (f64, f64),
 }
 
 impl Recorder<'_> {
@@ -57,7 +63,7 @@ impl Actuator for Recorder<'_> {
         self.env
     }
 
-    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError> {
+    fn act(&mut self, action: &[f64; 7], clean: &[f64; 7]) -> Result<(), SimError> {
         if self.full() {
             return Err(SimError::BadAction { action: action.to_vec(), reason: FULL.into() });
         }
@@ -68,37 +74,158 @@ impl Actuator for Recorder<'_> {
         self.ep.rgb_gripper.resize(og + ng * ng * 3, 0);
         self.resize_static.resize(&self.render.rgb_static, &mut self.ep.rgb_static[os..]);
         self.resize_gripper.resize(&self.render.rgb_gripper, &mut self.ep.rgb_gripper[og..]);
-        self.ep.robot_obs.push(self.env.robot_obs());
+        let before = self.env.robot_obs();
+        self.ep.robot_obs.push(before);
         self.ep.scene_obs.push(self.env.scene_obs());
         self.state.clear();
         self.env.state().write_flat(&mut self.state);
         self.ep.sim_state.extend_from_slice(&self.state);
-        // The action really executed is recorded (with sim.random_action_prob, sometimes a random one).
-        let action = self.noise.apply(action);
-        let clipped: [f64; 7] = std::array::from_fn(|k| {
-            if k == 6 { if action[6] >= 0.0 { 1.0 } else { -1.0 } } else { action[k].clamp(-1.0, 1.0) }
+        // The action really executed (with sim.random_action_prob, sometimes a random one).
+        let executed = clip(&self.noise.apply(action));
+        self.ep.exec_actions.push(executed);
+        self.env.step(&executed)?;
+        let after = self.env.robot_obs();
+        self.ep.rel_actions.push(match self.label {
+            ActionLabel::Executed => executed,
+            ActionLabel::Clean => clip(clean),
+            ActionLabel::Measured => measured_action(&before, &after, executed[6], self.scale),
         });
-        self.ep.rel_actions.push(clipped);
-        self.env.step(&clipped)?;
-        let o = self.env.robot_obs();
-        self.ep.actions.push([o[0], o[1], o[2], o[3], o[4], o[5], clipped[6]]);
+        self.ep.actions.push([after[0], after[1], after[2], after[3], after[4], after[5], executed[6]]);
         self.progress.frames.fetch_add(1, Ordering::Relaxed);
         Ok(())
     }
 }
 
-/// Chooses the next plan: a random feasible task (or putting a held block down), sometimes idle.
-fn choose(env: &Env, rng: &mut ChaCha8Rng) -> Option<Plan> {
-    let ctx = Ctx::new(env);
-    let mut options: Vec<Plan> = (0..TASKS.len()).filter_map(|t| plan(t, &ctx, rng)).collect();
-    if let Some(p) = plan_put_down(&ctx, rng) {
-        options.push(p);
+/// A relative action as the controller takes it: end-effector dims in [−1, 1], gripper ±1.
+fn clip(a: &[f64; 7]) -> [f64; 7] {
+    std::array::from_fn(|k| if k == 6 { if a[6] >= 0.0 { 1.0 } else { -1.0 } } else { a[k].clamp(-1.0, 1.0) })
+}
+
+/// CALVIN's `rel_actions` from two consecutive measured poses (`robot_obs`): the TCP displacement
+/// over `max_rel_pos`, the wrapped Euler difference over `max_rel_orn`, clipped to [−1, 1].
+pub fn measured_action(before: &[f64], after: &[f64], gripper: f64, scale: (f64, f64)) -> [f64; 7] {
+    let mut a = [0.0; 7];
+    for k in 0..3 {
+        a[k] = ((after[k] - before[k]) / scale.0).clamp(-1.0, 1.0);
+        a[k + 3] = (crate::sim::math::wrap_to_pi(after[k + 3] - before[k + 3]) / scale.1).clamp(-1.0, 1.0);
     }
-    if options.is_empty() {
+    a[6] = gripper;
+    a
+}
+
+/// How much each task has been practised in an episode (completed = 1, failed attempt = ½): the
+/// chooser favours the least practised feasible task, so rare skills are not starved.
+#[derive(Debug, Clone)]
+struct Practice {
+    tasks: [f64; TASKS.len()],
+}
+
+impl Practice {
+    /// How urgent `task` is: its own practice, or that of the least practised task it opens the
+    /// way to (one step of look-ahead, so that blocks behind the door, in the closed drawer or on
+    /// the shelf come back into play): moving the door serves lifting the shelf blocks, opening the
+    /// drawer serves the drawer tasks, lifting a block serves the placements.
+    fn urgency(&self, task: usize, ctx: &Ctx) -> f64 {
+        let own = self.tasks[task];
+        let served = |pred: &dyn Fn(&Predicate) -> bool| {
+            TASKS.iter().filter(|t| pred(&t.predicate)).map(|t| self.tasks[t.id]).fold(f64::INFINITY, f64::min)
+        };
+        let on = |b: Block, l: Loc| ctx.sym.loc(b) == l;
+        let enabled = match TASKS[task].predicate {
+            Predicate::MoveDoor(Door::Slide, _) => {
+                served(&|p| matches!(*p, Predicate::Lift(b, _, TableLink::Plank) if on(b, Loc::Shelf)))
+            }
+            Predicate::MoveDoor(Door::Drawer, th) if th > 0.0 => served(&|p| match *p {
+                Predicate::Lift(b, _, TableLink::Drawer) => on(b, Loc::Drawer),
+                Predicate::PushIntoDrawer => true,
+                _ => false,
+            }),
+            // Lifting a block serves the placements, and lifting that block from where it goes.
+            Predicate::Lift(b, ..) => served(&|p| match *p {
+                Predicate::Place(TableLink::Plank | TableLink::Drawer) | Predicate::Stack => true,
+                Predicate::Lift(x, _, TableLink::Plank | TableLink::Drawer) => x == b,
+                _ => false,
+            }),
+            // Placing the held block serves lifting it from there.
+            Predicate::Place(link @ (TableLink::Plank | TableLink::Drawer)) => match ctx.sym.held() {
+                Some(h) => served(&|p| matches!(*p, Predicate::Lift(x, _, l) if x == h && l == link)),
+                None => f64::INFINITY,
+            },
+            _ => f64::INFINITY,
+        };
+        own.min(enabled)
+    }
+
+    /// Putting a held block down on the table serves the tasks that need it there (rotating,
+    /// pushing, lifting it from the table): it is as urgent as the least practised of those.
+    fn put_down(&self, ctx: &Ctx) -> f64 {
+        let Some(b) = ctx.sym.held() else { return f64::INFINITY };
+        TASKS
+            .iter()
+            .filter(|t| match t.predicate {
+                Predicate::Rotate(x, _) | Predicate::Push(x, _) => x == b,
+                Predicate::Lift(x, _, link) => x == b && link == TableLink::Base,
+                _ => false,
+            })
+            .map(|t| self.tasks[t.id])
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Where play episodes start their blocks: CALVIN's surfaces (`sim::env::SURFACES`) cut to where
+/// the scripted hand can take a block in any orientation (the table in front of the cabinet, the
+/// front of the shelf), so that no block is out of play from the first frame.
+pub const PLAY_SURFACES: [Surface; 3] = [
+    Surface { name: "table", min: [0.00, -0.15], max: [0.33, -0.08] },
+    Surface { name: "slider_left", min: [-0.32, 0.05], max: [-0.16, 0.07] },
+    Surface { name: "slider_right", min: [-0.05, 0.05], max: [0.13, 0.07] },
+];
+
+/// Whether task `b` undoes task `a` (the same door, light or block, the other way).
+fn undoes(a: usize, b: usize) -> bool {
+    use Predicate::*;
+    match (TASKS[a].predicate, TASKS[b].predicate) {
+        (MoveDoor(d, x), MoveDoor(e, y)) => d == e && x * y < 0.0,
+        (Toggle(l, f, _), Toggle(m, g, _)) => l == m && f != g,
+        (Rotate(p, x), Rotate(q, y)) | (Push(p, x), Push(q, y)) => p == q && x * y < 0.0,
+        (Stack, Unstack) | (Unstack, Stack) => true,
+        _ => false,
+    }
+}
+
+/// A task that undoes the previous one right away is this much less likely (a person moves on
+/// rather than toggling back and forth; chains of tasks stay chains).
+const UNDO_WEIGHT: f64 = 0.15;
+
+/// Sharpness of the chooser's preference for the least practised task (weight e^{−count/τ}).
+const CHOOSER_TAU: f64 = 0.7;
+
+/// Chooses the next plan: a feasible task (or putting a held block down), drawn with weight
+/// e^{−urgency/τ} so that the least practised feasible tasks (and those that open the way to
+/// them) come first. Returns the task id
+/// (`None` for a put-down) and its plan.
+fn choose(env: &Env, rng: &mut ChaCha8Rng, practice: &Practice, last: Option<usize>) -> Option<(Option<usize>, Plan)> {
+    let ctx = Ctx::new(env);
+    let weight = |t: usize| {
+        let undo = if last.is_some_and(|l| undoes(l, t)) { UNDO_WEIGHT } else { 1.0 };
+        undo * (-practice.urgency(t, &ctx) / CHOOSER_TAU).exp()
+    };
+    let mut options: Vec<(Option<usize>, Plan, f64)> =
+        (0..TASKS.len()).filter_map(|t| plan(t, &ctx, rng).map(|p| (Some(t), p, weight(t)))).collect();
+    if let Some(p) = plan_put_down(&ctx, rng) {
+        options.push((None, p, (-practice.put_down(&ctx) / CHOOSER_TAU).exp()));
+    }
+    let total: f64 = options.iter().map(|o| o.2).sum();
+    if options.is_empty() || total <= 0.0 {
         return None;
     }
-    let k = rng.random_range(0..options.len());
-    Some(options.swap_remove(k))
+    let mut x = rng.random_range(0.0..total);
+    let k = options.iter().position(|o| {
+        x -= o.2;
+        x < 0.0
+    });
+    let (task, plan, _) = options.swap_remove(k.unwrap_or(options.len() - 1));
+    Some((task, plan))
 }
 
 /// Generates one episode of `cfg.episode_frames` frames (fewer if the scene gets stuck).
@@ -111,7 +238,7 @@ pub fn generate_episode(
 ) -> Result<EpisodeData, SimError> {
     let c = &cfg.collect;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let poses = sample_block_poses(env.scene(), rng.random());
+    let poses = sample_block_poses_on(env.scene(), rng.random(), &PLAY_SURFACES);
     let art = Articulation {
         slide: if rng.random_bool(0.5) { 0.0 } else { 0.28 },
         drawer: if rng.random_bool(0.5) { 0.0 } else { 0.22 },
@@ -130,6 +257,7 @@ pub fn generate_episode(
     let render = env.new_images()?;
     let resize_static = Resizer::new(render.static_size, c.static_size);
     let resize_gripper = Resizer::new(render.gripper_size, c.gripper_size);
+    let scale = (cfg.sim.max_rel_pos, cfg.sim.max_rel_orn);
     let mut rec = Recorder {
         env,
         ep: &mut ep,
@@ -140,8 +268,12 @@ pub fn generate_episode(
         limit: c.episode_frames,
         progress,
         noise: RandomActions::new(cfg.sim.random_action_prob, seed),
+        label: c.action_label,
+        scale,
     };
-    let scale = (cfg.sim.max_rel_pos, cfg.sim.max_rel_orn);
+    let mut practice = Practice { tasks: [0.0; TASKS.len()] };
+    // The last task the operator completed.
+    let mut last_task: Option<usize> = None;
     let mut stuck = 0;
     while !rec.full() && stuck < 5 {
         let start_frame = rec.ep.len();
@@ -150,11 +282,11 @@ pub fn generate_episode(
             break; // a block fell off: end the episode, as an operator would reset
         }
         let idle = rng.random_bool(c.idle_prob);
-        let next = if idle { None } else { choose(rec.env, &mut rng) };
+        let next = if idle { None } else { choose(rec.env, &mut rng, &practice, last_task) };
         let style = Style::sample(&mut rng);
         let mut t = Teleop::new(&mut rec, &mut rng, style, scale);
         let outcome = match &next {
-            Some(p) => t.execute(p).map(|_| ()),
+            Some((_, p)) => t.execute(p).map(|_| ()),
             None => t.idle(),
         };
         match outcome {
@@ -175,6 +307,19 @@ pub fn generate_episode(
                 rec.ep.annotations.push((start_frame, end_frame, done.0));
                 progress.tasks.fetch_add(done.len() as usize, Ordering::Relaxed);
             }
+            let (kind, task) = match &next {
+                Some((Some(t), _)) => (WindowKind::Task, Some(*t)),
+                Some((None, _)) => (WindowKind::PutDown, None),
+                None => (WindowKind::Idle, None),
+            };
+            let w = Window { start: start_frame, end: end_frame, kind, task, done: done.0 };
+            if let Some(t) = task {
+                practice.tasks[t] += if w.confirmed() { 1.0 } else { 0.5 };
+                if w.confirmed() {
+                    last_task = Some(t);
+                }
+            }
+            rec.ep.windows.push(w);
         }
     }
     Ok(ep)
@@ -187,12 +332,16 @@ pub struct CollectSummary {
     pub episodes: usize,
     pub frames: usize,
     pub annotated_tasks: usize,
+    /// Reference-protocol pairs per number of tasks.
     pub pairs: [usize; 3],
+    /// Window-protocol pairs (events) per number of tasks.
+    pub window_pairs: [usize; 3],
     pub replaced_workers: usize,
     pub seconds: f64,
 }
 
-/// Collects play data into `dir` (see `dtamp collect --help`).
+/// Collects play data into `dir` (see `dtamp collect --help`): `frames` of training play, then
+/// `collect.validation_frames` of validation play.
 pub fn collect(
     cfg: &Config,
     dir: &Path,
@@ -216,7 +365,8 @@ pub fn collect(
         );
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let n_episodes = frames.div_ceil(c.episode_frames).max(1);
+    let n_train = frames.div_ceil(c.episode_frames).max(1);
+    let n_episodes = n_train + c.validation_frames.div_ceil(c.episode_frames).max(1);
     let todo: Vec<usize> = (0..n_episodes).filter(|e| !existing.contains(e)).collect();
 
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
@@ -227,7 +377,7 @@ pub fn collect(
     };
     let pool = EnvPool::new(workers, factory);
     let progress = Arc::new(Progress::default());
-    let bar = crate::cli::progress_bar(frames as u64, show_progress, "collect");
+    let bar = crate::cli::progress_bar((frames + c.validation_frames) as u64, show_progress, "collect");
     let done_before: usize = existing.iter().filter_map(|&e| episode_len(dir, e).ok()).sum();
     progress.frames.store(done_before, Ordering::Relaxed);
 
@@ -260,19 +410,23 @@ pub fn collect(
             failures.join("\n  ")
         );
     }
-    let meta = finalize(cfg, dir, n_episodes, seed, &pool, show_progress)?;
+    let meta = finalize(cfg, dir, n_train, n_episodes, seed, &pool, show_progress)?;
     let annotated = meta.annotations.iter().map(|a| a.2.count_ones() as usize).sum();
-    let mut pairs = [0; 3];
-    for p in &meta.pairs {
-        pairs[p.n_tasks as usize - 1] += 1;
-    }
+    let count = |pairs: &[crate::data::store::Pair]| {
+        let mut n = [0; 3];
+        for p in pairs {
+            n[p.n_tasks as usize - 1] += 1;
+        }
+        n
+    };
     let _ = written;
     Ok(CollectSummary {
         dir: dir.to_path_buf(),
         episodes: meta.episodes.len(),
         frames: meta.frames(),
         annotated_tasks: annotated,
-        pairs,
+        pairs: count(&meta.pairs),
+        window_pairs: count(&meta.window_pairs),
         replaced_workers: pool.replaced(),
         seconds: t0.elapsed().as_secs_f64(),
     })
@@ -293,32 +447,34 @@ fn episode_len(dir: &Path, e: usize) -> Result<usize, StoreError> {
         .map_err(|_| StoreError::Missing { file: path.display().to_string(), name: "attribute frames".into() })
 }
 
-/// Splits episodes into train/validation, gathers the task annotations of every episode and builds
-/// the pair index of the validation episodes; writes `dataset.h5`.
-fn finalize(cfg: &Config, dir: &Path, n_episodes: usize, seed: u64, pool: &EnvPool, show: bool) -> Result<Meta> {
+/// Marks episodes `n_train..` as validation, gathers the task annotations and windows of every
+/// episode and builds both pair indexes of the validation episodes; writes `dataset.h5`.
+fn finalize(
+    cfg: &Config,
+    dir: &Path,
+    n_train: usize,
+    n_episodes: usize,
+    seed: u64,
+    pool: &EnvPool,
+    show: bool,
+) -> Result<Meta> {
     let c = &cfg.collect;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5151);
-    let n_val =
-        ((n_episodes as f64 * c.validation_fraction).round() as usize).clamp(usize::from(n_episodes > 1), n_episodes);
-    let mut order: Vec<usize> = (0..n_episodes).collect();
-    for i in (1..order.len()).rev() {
-        order.swap(i, rng.random_range(0..=i));
-    }
-    let val: std::collections::BTreeSet<usize> = order[..n_val].iter().copied().collect();
     let mut episodes = Vec::with_capacity(n_episodes);
     let mut start = 0;
     for e in 0..n_episodes {
         let len = episode_len(dir, e)?;
-        episodes.push(EpisodeEntry { index: e, start, len, validation: val.contains(&e) });
+        episodes.push(EpisodeEntry { index: e, start, len, validation: e >= n_train });
         start += len;
     }
     // Per-frame scene info from the recorded states, on the pool's environments.
     let bar = crate::cli::progress_bar(n_episodes as u64, show, "index");
     let jobs: Vec<(usize, usize, bool)> = episodes.iter().map(|e| (e.index, e.start, e.validation)).collect();
     let d = dir.to_path_buf();
-    let max_len = c.pair_max_len;
+    let (max_len, min_dist) = (c.pair_max_len, c.pair_min_dist);
     let mut annotations = Vec::new();
+    let mut windows = Vec::new();
     let mut pairs = Vec::new();
+    let mut wpairs = Vec::new();
     let mut failures = Vec::new();
     pool.map_streaming(
         jobs,
@@ -327,20 +483,31 @@ fn finalize(cfg: &Config, dir: &Path, n_episodes: usize, seed: u64, pool: &EnvPo
                 read_episode(&d, e).map_err(|err| SimError::BadAction { action: vec![], reason: err.to_string() })?;
             let ann: Vec<(usize, usize, u64)> =
                 ep.annotations.iter().map(|&(a, b, t)| (a + offset, b + offset, t)).collect();
-            let pairs = if validation {
-                let infos = episode_infos(env, &ep)?;
-                episode_pairs(&infos, offset, max_len)
-            } else {
-                Vec::new()
-            };
-            Ok((ann, pairs))
+            let win: Vec<Window> = ep.windows.iter().map(|w| w.shifted(offset)).collect();
+            if !validation {
+                return Ok((ann, win, Vec::new(), Vec::new()));
+            }
+            let infos = episode_infos(env, &ep)?;
+            let n = env.physics_state_len();
+            let tests = ep
+                .windows
+                .iter()
+                .map(|w| {
+                    let flat = &ep.sim_state[w.start * ep.sim_state_len..(w.start + 1) * ep.sim_state_len];
+                    pair_starts::is_test(env, w, &infos, &SimState::from_flat(flat, n)?, min_dist)
+                })
+                .collect::<Result<Vec<bool>, SimError>>()?;
+            let wp = window_pairs(&infos, &ep.windows, &tests, offset, max_len);
+            Ok((ann, win, episode_pairs(&infos, offset, max_len), wp))
         },
         |k, r| {
             bar.inc(1);
             match r {
-                Ok((a, p)) => {
+                Ok((a, w, p, wp)) => {
                     annotations.extend(a);
+                    windows.extend(w);
                     pairs.extend(p);
+                    wpairs.extend(wp);
                 }
                 Err(err) => failures.push(format!("episode {k}: {err}")),
             }
@@ -352,11 +519,16 @@ fn finalize(cfg: &Config, dir: &Path, n_episodes: usize, seed: u64, pool: &EnvPo
         bail!("indexing failed: {}", failures.join("; "));
     }
     annotations.sort_unstable();
+    windows.sort_unstable_by_key(|w| (w.start, w.end));
     pairs.sort_unstable_by_key(|p| (p.n_tasks, p.end - p.start, p.start));
+    wpairs.sort_unstable_by_key(|p| (p.n_tasks, p.start));
     let meta = Meta {
         episodes,
         annotations,
+        windows,
         pairs,
+        window_pairs: wpairs,
+        scene_id: scene_id(),
         static_size: c.static_size,
         gripper_size: c.gripper_size,
         sim_state_len: SimState::flat_len(Env::new(Scene::load(16)?, cfg).physics_state_len()),
@@ -383,12 +555,13 @@ pub fn episode_infos(env: &mut Env, ep: &EpisodeData) -> Result<Vec<SceneInfo>, 
 /// Default collection settings in use (for messages).
 pub fn describe(c: &CollectConfig) -> String {
     format!(
-        "{} frames per episode, images {}×{} static / {}×{} gripper, {:.0}% validation episodes",
+        "{} frames per episode, images {}×{} static / {}×{} gripper, {} validation frames, action labels {:?}",
         c.episode_frames,
         c.static_size,
         c.static_size,
         c.gripper_size,
         c.gripper_size,
-        100.0 * c.validation_fraction
+        c.validation_frames,
+        c.action_label
     )
 }

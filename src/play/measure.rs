@@ -2,8 +2,9 @@
 //! states where the skill is feasible (prerequisites set up by reset or by running another skill),
 //! one attempt each, success iff the oracle finds the task between the skill's first and last frame.
 
-use super::skills::{Ctx, Direct, Plan, Style, Teleop, plan};
+use super::skills::{Ctx, Plan, plan};
 use super::symbolic::Loc;
+use super::teleop::{Direct, Style, Teleop};
 use crate::config::Config;
 use crate::sim::env::{Articulation, BlockPose, sample_block_poses};
 use crate::sim::tasks::{Predicate, TASKS, TaskSet, completed_tasks_in, task_id};
@@ -98,14 +99,15 @@ pub fn setup(env: &mut Env, task: usize, rng: &mut ChaCha8Rng, style: Style, sca
     plan(task, &ctx, rng)
 }
 
-/// Runs `attempts` attempts of `task`'s skill from random feasible states.
+/// Runs `attempts` attempts of `task`'s skill from random feasible states, in `style` (or a
+/// play style drawn per attempt).
 pub fn measure_task(
     cfg: &Config,
     scene: &Arc<Scene>,
     task: usize,
     attempts: usize,
     seed: u64,
-    style: Style,
+    style: Option<Style>,
 ) -> SkillStat {
     let mut env = Env::new(Arc::clone(scene), cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -114,6 +116,8 @@ pub fn measure_task(
     let mut tries = 0;
     while done < attempts && tries < attempts * 40 {
         tries += 1;
+        // `None`: a fresh play style per attempt, as during collection.
+        let style = style.unwrap_or_else(|| Style::sample(&mut rng));
         let Some(p) = setup(&mut env, task, &mut rng, style, scale) else { continue };
         let start = env.info();
         let mut t = Teleop::new(Direct(&mut env), &mut rng, style, scale);
@@ -128,7 +132,15 @@ pub fn measure_task(
 }
 
 /// Measures every task's skill in parallel (one environment per task).
-pub fn measure_all(cfg: &Config, attempts: usize, seed: u64, style: Style) -> anyhow::Result<Vec<SkillStat>> {
+/// With `only`, just the tasks whose name contains it.
+pub fn measure_all(
+    cfg: &Config,
+    attempts: usize,
+    seed: u64,
+    style: Option<Style>,
+    only: Option<&str>,
+) -> anyhow::Result<Vec<SkillStat>> {
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
-    Ok((0..TASKS.len()).into_par_iter().map(|t| measure_task(cfg, &scene, t, attempts, seed, style)).collect())
+    let tasks: Vec<usize> = (0..TASKS.len()).filter(|&t| only.is_none_or(|o| TASKS[t].name.contains(o))).collect();
+    Ok(tasks.into_par_iter().map(|t| measure_task(cfg, &scene, t, attempts, seed, style)).collect())
 }

@@ -1,9 +1,11 @@
 //! Scripted skills: one per CALVIN task (plus "put down"), planned from the symbolic state and
 //! executed only through `Env::step` with CALVIN relative actions — the same 7-d actions a learner
 //! outputs. `plan` decides whether a skill is feasible now and fixes its parameters; `execute` runs
-//! it with play-like variation (speeds, pauses, smooth noise on free-space motions).
+//! it as a chain of the teleoperator's motions (`teleop`), with per-attempt variation of approach
+//! heights and grasp points.
 
 use super::symbolic::{DRAWER_OPEN_Q, HOME_YAW, Loc, Symbolic, block_yaw, footprint_half, grasp_yaw, hand_half};
+use super::teleop::{Actuator, Teleop, Y_CLEAR};
 use crate::sim::env::Env;
 use crate::sim::math::{self, Vec3};
 use crate::sim::tasks::{Door, Light, Predicate, SceneInfo, TASKS};
@@ -12,12 +14,10 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::{FRAC_PI_2, PI};
 
-/// Height for free-space transit between skills (TCP, m).
-pub const Z_SAFE: f64 = 0.58;
+/// The widest side the open gripper takes with margin (the fingers open to 8 cm).
+const GRIP_SPAN: f64 = 0.062;
 /// TCP y in front of the cabinet opening, where shelf approaches start.
 const Y_FRONT: f64 = -0.02;
-/// TCP y well in front of the cabinet (and the door handle), where transits to the shelf end.
-const Y_CLEAR: f64 = -0.10;
 /// Deepest TCP y on the shelf (the wrist meets the cabinet top plate beyond).
 const Y_SHELF_MAX: f64 = 0.095;
 /// Half extents (x, y) of the closed fingers at the home yaw, with 5 mm clearance.
@@ -34,79 +34,10 @@ const SHELF_PLATE: f64 = 0.15;
 const SHELF_X: [f64; 2] = [-0.415, 0.163];
 /// Door panel half width and its x span at q = 0.
 const DOOR_SPAN_AT_0: [f64; 2] = [-0.10, 0.18];
-/// Table region where blocks are put down and pushed (front working surface, clear of the button).
-const TABLE_X: [f64; 2] = [-0.02, 0.38];
-const TABLE_Y: [f64; 2] = [-0.15, -0.035];
-
-/// Something that executes relative actions on an environment (directly, or while recording).
-pub trait Actuator {
-    fn env(&self) -> &Env;
-    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError>;
-}
-
-impl<T: Actuator + ?Sized> Actuator for &mut T {
-    fn env(&self) -> &Env {
-        (**self).env()
-    }
-    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError> {
-        (**self).act(action)
-    }
-}
-
-/// Steps the environment directly.
-pub struct Direct<'a>(pub &'a mut Env);
-
-impl Actuator for Direct<'_> {
-    fn env(&self) -> &Env {
-        self.0
-    }
-    fn act(&mut self, action: &[f64; 7]) -> Result<(), SimError> {
-        self.0.step(action)
-    }
-}
-
-/// How a skill is performed this time: the "play" variation.
-#[derive(Debug, Clone, Copy)]
-pub struct Style {
-    /// Fraction of the maximal speed in free space.
-    pub speed: f64,
-    /// Standard deviation of the Ornstein–Uhlenbeck noise on free-space position actions.
-    pub noise: f64,
-    /// Probability of a short pause between phases, and its maximal length (steps).
-    pub pause_prob: f64,
-    pub pause_max: usize,
-}
-
-impl Style {
-    /// No variation at all (for tests and measurements of the bare skills).
-    pub const EXACT: Style = Style { speed: 1.0, noise: 0.0, pause_prob: 0.0, pause_max: 0 };
-
-    pub fn sample(rng: &mut ChaCha8Rng) -> Style {
-        Style {
-            speed: rng.random_range(0.55..1.0),
-            noise: rng.random_range(0.05..0.25),
-            pause_prob: rng.random_range(0.0..0.4),
-            pause_max: rng.random_range(2..12),
-        }
-    }
-}
-
-/// Executes motions with a style.
-pub struct Teleop<'r, A: Actuator> {
-    pub act: A,
-    pub rng: &'r mut ChaCha8Rng,
-    pub style: Style,
-    scale: (f64, f64),
-    ou: [f64; 3],
-    psi: f64,
-    /// Forward tilt of the gripper about world x (rad): the fingers point toward +y.
-    tilt: f64,
-    grip: f64,
-    /// Control steps taken so far.
-    pub steps: usize,
-    /// Why the last motion did not arrive (target, where the TCP got stuck).
-    pub last_failure: Option<String>,
-}
+/// Table region where blocks are put down (front working surface, clear of the button, where the
+/// hand takes a block again in any orientation).
+const TABLE_X: [f64; 2] = [-0.02, 0.34];
+const TABLE_Y: [f64; 2] = [-0.15, -0.08];
 
 /// A planned skill with its parameters fixed.
 #[derive(Debug, Clone, PartialEq)]
@@ -144,9 +75,21 @@ impl<'a> Ctx<'a> {
         self.env.scene().ids.blocks[b.index()].half_size
     }
 
-    fn is_cube(&self, b: Block) -> bool {
-        let h = self.half(b);
-        (h[0] - h[1]).abs() < 1e-6
+    /// Whether the open gripper also spans the block's long side (cubes, the short red block): it
+    /// can then be taken across either side, every quarter turn.
+    fn grasps_both_ways(&self, b: Block) -> bool {
+        2.0 * self.half(b)[0] <= GRIP_SPAN
+    }
+
+    /// The gripper yaws ψ that take block `b` (closing across a side it spans), within a half turn
+    /// of the home yaw, nearest first.
+    fn grasp_options(&self, b: Block) -> Vec<f64> {
+        let step = if self.grasps_both_ways(b) { FRAC_PI_2 } else { PI };
+        let base = grasp_yaw(block_yaw(&self.info, b), self.grasps_both_ways(b), HOME_YAW);
+        let mut v: Vec<f64> =
+            (-4..=4).map(|k| base + k as f64 * step).filter(|p| (p - HOME_YAW).abs() <= PI + 1e-9).collect();
+        v.sort_by(|a, c| (a - HOME_YAW).abs().total_cmp(&(c - HOME_YAW).abs()));
+        v
     }
 
     fn pos(&self, b: Block) -> Vec3 {
@@ -292,14 +235,15 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
         }
         Predicate::Unstack => {
             let b = Block::ALL.into_iter().find(|&b| matches!(sym.loc(b), Loc::OnBlock(_)) && !sym.covered(b))?;
-            let psi = grasp_yaw(block_yaw(&ctx.info, b), ctx.is_cube(b), HOME_YAW);
             let spot = free_table_spot(ctx, b, rng)?;
             let pos = ctx.pos(b);
-            ctx.reach(&[[pos[0], pos[1], pos[2] + 0.005], [spot[0], spot[1], 0.47]], psi).then_some(Plan::Unstack {
-                block: b,
-                pos,
-                psi,
-                spot,
+            ctx.grasp_options(b).into_iter().find_map(|psi| {
+                ctx.reach(&[[pos[0], pos[1], pos[2] + 0.005], [spot[0], spot[1], 0.47]], psi).then_some(Plan::Unstack {
+                    block: b,
+                    pos,
+                    psi,
+                    spot,
+                })
             })
         }
         Predicate::Push(b, dx) => plan_push(ctx, b, dx.signum()),
@@ -308,7 +252,7 @@ pub fn plan(task: usize, ctx: &Ctx, rng: &mut ChaCha8Rng) -> Option<Plan> {
                 return None;
             }
             let yaw = block_yaw(&ctx.info, b);
-            let step = if ctx.is_cube(b) { FRAC_PI_2 } else { PI };
+            let step = if ctx.grasps_both_ways(b) { FRAC_PI_2 } else { PI };
             let turn = deg.signum() * FRAC_PI_2;
             // Among the symmetric grasps, keep both ends of the turn closest to the home yaw.
             let psi0 = (-4..=4)
@@ -376,14 +320,25 @@ fn drawer_clear_to_close(ctx: &Ctx) -> bool {
     Block::ALL.iter().all(|&b| ctx.sym.loc(b) != Loc::Drawer || ctx.pos(b)[1] > -0.17 - ctx.info.drawer + 0.0)
 }
 
+/// A free spot on the table for block `b`, preferring (among a few random candidates) spots from
+/// which it can later be pushed both ways: in the middle of the table, its lane along x clear.
 fn free_table_spot(ctx: &Ctx, b: Block, rng: &mut ChaCha8Rng) -> Option<[f64; 2]> {
     let f = footprint_half(ctx.half(b), block_yaw(&ctx.info, b));
     let r = f[0].max(f[1]);
-    (0..40).find_map(|_| {
-        let x = rng.random_range(TABLE_X[0] + r..TABLE_X[1] - r);
-        let y = rng.random_range(TABLE_Y[0] + 0.01..TABLE_Y[1]);
-        ctx.clear_of_blocks([x, y], [r + 0.06, r + 0.06], &[b]).then_some([x, y])
-    })
+    let candidates: Vec<[f64; 2]> = (0..40)
+        .filter_map(|_| {
+            let x = rng.random_range(TABLE_X[0] + r..TABLE_X[1] - r);
+            let y = rng.random_range(TABLE_Y[0] + 0.01..TABLE_Y[1]);
+            ctx.clear_of_blocks([x, y], [r + 0.06, r + 0.06], &[b]).then_some([x, y])
+        })
+        .take(6)
+        .collect();
+    let score = |c: &[f64; 2]| {
+        let lane = ctx.clear_of_blocks([c[0], c[1]], [PUSH_TRAVEL + r + 0.04, r + 0.02], &[b]);
+        let middle = (0.09..=0.25).contains(&c[0]);
+        lane as u8 + middle as u8
+    };
+    candidates.iter().copied().max_by_key(score)
 }
 
 fn plan_lift(ctx: &Ctx, b: Block, link: TableLink) -> Option<Plan> {
@@ -398,22 +353,23 @@ fn plan_lift(ctx: &Ctx, b: Block, link: TableLink) -> Option<Plan> {
         return None;
     }
     let pos = ctx.pos(b);
-    let psi = grasp_yaw(block_yaw(&ctx.info, b), ctx.is_cube(b), HOME_YAW);
-    let h = hand_half(psi);
-    let ok = match loc {
-        Loc::Table => {
-            ctx.clear_of_blocks([pos[0], pos[1]], [h[0] * 0.7, h[1] + 0.005], &[b]) && ctx.clear_of_cabinet(pos, h)
-        }
-        Loc::Shelf => {
-            ctx.shelf_access(pos[0], pos[1], psi)
-                && ctx.clear_of_blocks([pos[0], (pos[1] + Y_FRONT) / 2.0], [h[0], (pos[1] - Y_FRONT) / 2.0], &[b])
-        }
-        Loc::Drawer => ctx.info.drawer > DRAWER_OPEN_Q && pos[1] + h[1] < -0.19,
-        _ => false,
-    };
     let grasp = [pos[0], pos[1], pos[2] + 0.005];
     let lifted = [pos[0], pos[1], pos[2] + 0.09];
-    (ok && ctx.reach(&[grasp, lifted], psi)).then_some(Plan::Lift { block: b, pos, psi, from: loc })
+    ctx.grasp_options(b).into_iter().find_map(|psi| {
+        let h = hand_half(psi);
+        let ok = match loc {
+            Loc::Table => {
+                ctx.clear_of_blocks([pos[0], pos[1]], [h[0] * 0.7, h[1] + 0.005], &[b]) && ctx.clear_of_cabinet(pos, h)
+            }
+            Loc::Shelf => {
+                ctx.shelf_access(pos[0], pos[1], psi)
+                    && ctx.clear_of_blocks([pos[0], (pos[1] + Y_FRONT) / 2.0], [h[0], (pos[1] - Y_FRONT) / 2.0], &[b])
+            }
+            Loc::Drawer => ctx.info.drawer > DRAWER_OPEN_Q && pos[1] + h[1] < -0.19,
+            _ => false,
+        };
+        (ok && ctx.reach(&[grasp, lifted], psi)).then_some(Plan::Lift { block: b, pos, psi, from: loc })
+    })
 }
 
 fn plan_push(ctx: &Ctx, b: Block, dir: f64) -> Option<Plan> {
@@ -443,130 +399,6 @@ fn plan_push(ctx: &Ctx, b: Block, dir: f64) -> Option<Plan> {
 }
 
 impl<'r, A: Actuator> Teleop<'r, A> {
-    pub fn new(act: A, rng: &'r mut ChaCha8Rng, style: Style, scale: (f64, f64)) -> Teleop<'r, A> {
-        let (_, e) = act.env().target_pose();
-        let grip = act.env().robot_obs()[14];
-        Teleop { act, rng, style, scale, ou: [0.0; 3], psi: e[2], tilt: 0.0, grip, steps: 0, last_failure: None }
-    }
-
-    pub fn env(&self) -> &Env {
-        self.act.env()
-    }
-
-    fn step(&mut self, a: &[f64; 7]) -> Result<(), SimError> {
-        self.steps += 1;
-        self.act.act(a)
-    }
-
-    /// Moves the TCP to `pos` (gripper down, yaw ψ). `precise` motions get no noise and a fixed
-    /// speed; free-space motions use the style's speed and smooth noise. Returns false when the arm
-    /// did not arrive in time (something is in the way).
-    fn go(&mut self, pos: Vec3, precise: bool, speed: f64) -> Result<bool, SimError> {
-        let euler = gripper_euler(self.psi, self.tilt);
-        let speed = if precise { speed } else { speed * self.style.speed };
-        let dist = math::norm(math::sub(pos, self.env().target_pose().0));
-        let te0 = self.env().target_pose().1;
-        let turn = (0..3).map(|k| math::wrap_to_pi(euler[k] - te0[k]).abs()).fold(0.0, f64::max);
-        let budget =
-            40 + (2.0 * dist / (self.scale.0 * speed)) as usize + (2.0 * turn / (self.scale.1 * speed)) as usize;
-        let tol = if precise { 0.008 } else { 0.02 };
-        for _ in 0..budget {
-            let (tp, te) = self.env().target_pose();
-            let mut a = [0.0; 7];
-            let mut remaining = 0.0f64;
-            for k in 0..3 {
-                a[k] = ((pos[k] - tp[k]) / self.scale.0).clamp(-speed, speed);
-                remaining = remaining.max((pos[k] - tp[k]).abs());
-                let de = math::wrap_to_pi(euler[k] - te[k]);
-                a[k + 3] = (de / self.scale.1).clamp(-speed, speed);
-                remaining = remaining.max(de.abs() * 0.1);
-            }
-            if !precise && self.style.noise > 0.0 && remaining > 0.03 {
-                for k in 0..3 {
-                    let n: f64 = self.rng.random_range(-1.0..1.0);
-                    self.ou[k] = 0.85 * self.ou[k] + 0.5 * self.style.noise * n;
-                    a[k] = (a[k] + self.ou[k]).clamp(-1.0, 1.0);
-                }
-            }
-            a[6] = self.grip;
-            let (tcp, _) = self.env().tcp_pose_rot();
-            if remaining < 1e-6 && math::norm(math::sub(tcp, pos)) < tol {
-                return Ok(true);
-            }
-            self.step(&a)?;
-        }
-        let (tcp, _) = self.env().tcp_pose_rot();
-        self.last_failure = Some(format!("go {pos:.3?} stuck at {tcp:.3?}"));
-        Ok(false)
-    }
-
-    /// Sets the gripper and waits until it has moved.
-    fn grip(&mut self, g: f64) -> Result<(), SimError> {
-        self.grip = g;
-        let n = if g < 0.0 { 9 } else { 7 };
-        for _ in 0..n {
-            self.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g])?;
-        }
-        Ok(())
-    }
-
-    /// A short pause, sometimes.
-    fn pause(&mut self) -> Result<(), SimError> {
-        if self.style.pause_max > 0 && self.rng.random_bool(self.style.pause_prob) {
-            let n = self.rng.random_range(1..=self.style.pause_max);
-            for _ in 0..n {
-                self.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.grip])?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Leaves a shelf or compartment toward the front, then rises to the transit height.
-    pub fn retreat(&mut self) -> Result<bool, SimError> {
-        let (tcp, _) = self.env().tcp_pose_rot();
-        let mut ok = true;
-        if tcp[1] > Y_CLEAR + 0.02 && tcp[2] < 0.64 {
-            ok &= self.go([tcp[0], Y_CLEAR, tcp[2]], true, 0.7)?;
-        }
-        let (tcp, _) = self.env().tcp_pose_rot();
-        let z = self.safe_height([tcp[0], tcp[1]]);
-        if tcp[2] < z - 0.01 {
-            ok &= self.go([tcp[0], tcp[1], z], true, 0.8)?;
-        }
-        Ok(ok)
-    }
-
-    /// The highest transit height the arm reaches above `xy` with the current gripper orientation.
-    fn safe_height(&self, xy: [f64; 2]) -> f64 {
-        let rot = math::euler_to_mat(gripper_euler(self.psi, self.tilt));
-        let kin = self.env().kinematics();
-        [0.60, Z_SAFE, 0.55, 0.52, 0.50].into_iter().find(|&z| kin.reachable([xy[0], xy[1], z], &rot)).unwrap_or(0.50)
-    }
-
-    /// Free-space move to above `xy` at the transit height (lower where the arm cannot reach that
-    /// high), turning the gripper to ψ on the way.
-    fn transit(&mut self, xy: [f64; 2], psi: f64) -> Result<bool, SimError> {
-        self.transit_tilted(xy, psi, 0.0)
-    }
-
-    fn transit_tilted(&mut self, xy: [f64; 2], psi: f64, tilt: f64) -> Result<bool, SimError> {
-        let ok = self.retreat()?;
-        self.psi = psi;
-        self.tilt = tilt;
-        let z = self.safe_height(xy);
-        Ok(ok && self.go([xy[0], xy[1], z], false, 1.0)?)
-    }
-
-    /// A few steps of aimless motion at the transit height (play data has idle moments).
-    pub fn idle(&mut self) -> Result<(), SimError> {
-        self.retreat()?;
-        let x = self.rng.random_range(-0.15..0.3);
-        let y = self.rng.random_range(-0.3..-0.1);
-        let z = self.rng.random_range(0.52..0.65);
-        self.go([x, y, z], false, 0.6)?;
-        self.pause()
-    }
-
     /// Runs a plan. Returns whether every motion arrived (a failed attempt is left as it is).
     pub fn execute(&mut self, plan: &Plan) -> Result<bool, SimError> {
         let r = self.execute_inner(plan)?;
@@ -581,8 +413,14 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 self.grip = -1.0;
                 chain(
                     &mut [
-                        &mut |t| t.transit([hook[0], hook[1]], HOME_YAW),
-                        &mut |t| t.go([hook[0], hook[1], 0.47], false, 1.0),
+                        &mut |t| {
+                            let psi = HOME_YAW + t.jit(0.2);
+                            t.transit([hook[0], hook[1]], psi)
+                        },
+                        &mut |t| {
+                            let z = 0.47 + t.jit(0.02);
+                            t.go([hook[0], hook[1], z], false, 1.0)
+                        },
                         &mut |t| t.go(hook, true, 0.5),
                         &mut |t| {
                             t.pause()?;
@@ -599,8 +437,14 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 self.grip = -1.0;
                 chain(
                     &mut [
-                        &mut |t| t.transit([front[0], front[1]], HOME_YAW),
-                        &mut |t| t.go([front[0], front[1], 0.47], false, 1.0),
+                        &mut |t| {
+                            let psi = HOME_YAW + t.jit(0.2);
+                            t.transit([front[0], front[1]], psi)
+                        },
+                        &mut |t| {
+                            let z = 0.47 + t.jit(0.02);
+                            t.go([front[0], front[1], z], false, 1.0)
+                        },
                         &mut |t| t.go(front, true, 0.5),
                         &mut |t| t.go([front[0], front[1] + q + 0.006, front[2]], true, 0.5),
                         &mut |t| t.go([front[0], front[1] + q - 0.02, 0.47], true, 0.8),
@@ -630,8 +474,14 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 self.grip = -1.0;
                 chain(
                     &mut [
-                        &mut |t| t.transit([above[0], above[1]], HOME_YAW),
-                        &mut |t| t.go(above, false, 1.0),
+                        &mut |t| {
+                            let psi = HOME_YAW + t.jit(0.3);
+                            t.transit([above[0], above[1]], psi)
+                        },
+                        &mut |t| {
+                            let z = above[2] + t.jit(0.02);
+                            t.go([above[0], above[1], z], false, 1.0)
+                        },
                         &mut |t| t.go([cap[0], cap[1], 0.455], true, 0.4),
                         &mut |t| t.go(above, true, 0.7),
                     ],
@@ -678,7 +528,10 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                         chain(
                             &mut [
                                 &mut |t| t.transit([pos[0], pos[1]], psi),
-                                &mut |t| t.go([pos[0], pos[1], pos[2] + 0.10], false, 1.0),
+                                &mut |t| {
+                                    let z = pos[2] + 0.10 + t.jit(0.02);
+                                    t.go([pos[0], pos[1], z], false, 1.0)
+                                },
                                 &mut |t| t.go([pos[0], pos[1], pos[2] + 0.005], true, 0.4),
                                 &mut |t| t.grip(-1.0).map(|_| true),
                                 &mut |t| t.go([pos[0], pos[1], pos[2] + up], true, 0.4),
@@ -756,7 +609,10 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 chain(
                     &mut [
                         &mut |t| t.transit([start[0], start[1]], PUSH_YAW),
-                        &mut |t| t.go([start[0], start[1], 0.53], false, 1.0),
+                        &mut |t| {
+                            let z = 0.53 + t.jit(0.02);
+                            t.go([start[0], start[1], z], false, 1.0)
+                        },
                         &mut |t| t.go(start, true, 0.5),
                         &mut |t| t.go([start[0] + dir * PUSH_TRAVEL, start[1], start[2]], true, 0.35),
                         &mut |t| t.go([start[0] + dir * (PUSH_TRAVEL - 0.02), start[1], 0.54], true, 0.6),
@@ -775,7 +631,7 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                         &mut |t| t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.4),
                         &mut |t| {
                             t.psi = psi1;
-                            t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.5)
+                            t.go([pos[0], pos[1], pos[2] + 0.025], true, 0.8)
                         },
                         &mut |t| t.go([pos[0], pos[1], pos[2] + 0.008], true, 0.3),
                         &mut |t| t.grip(1.0).map(|_| true),
@@ -800,20 +656,6 @@ impl<'r, A: Actuator> Teleop<'r, A> {
             }
         }
     }
-}
-
-/// CALVIN Euler angles of the gripper pointing down (roll π) at yaw ψ, tilted forward by `tilt`
-/// about world x: `R = Rx(tilt) · Rz(ψ) · Rx(π)`.
-pub fn gripper_euler(psi: f64, tilt: f64) -> Vec3 {
-    let down = math::euler_to_mat([PI, 0.0, psi]);
-    if tilt == 0.0 {
-        return [PI, 0.0, psi];
-    }
-    let (s, c) = tilt.sin_cos();
-    let rx = [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]];
-    let e = math::mat_to_euler(&math::mat_mul(&rx, &down));
-    // Keep roll near +π so that the target does not jump by 2π.
-    [if e[0] < 0.0 { e[0] + 2.0 * PI } else { e[0] }, e[1], e[2]]
 }
 
 type Phase<'p, 'r, A> = &'p mut dyn FnMut(&mut Teleop<'r, A>) -> Result<bool, SimError>;

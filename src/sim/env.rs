@@ -543,14 +543,20 @@ fn binarise(g: f64) -> f64 {
 
 /// CALVIN-style random block placement (see `Env::reset`).
 pub fn sample_block_poses(scene: &Scene, seed: u64) -> [BlockPose; 3] {
+    sample_block_poses_on(scene, seed, &SURFACES)
+}
+
+/// Random block placement as `sample_block_poses`, on the given surfaces (index 0 the table, the
+/// others on the shelf).
+pub fn sample_block_poses_on(scene: &Scene, seed: u64, surfaces_in: &[Surface; 3]) -> [BlockPose; 3] {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let halves: Vec<[f64; 3]> = scene.ids.blocks.iter().map(|b| b.half_size).collect();
     for _ in 0..1000 {
         let mut poses = [BlockPose { pos: [0.0; 3], yaw: 0.0 }; 3];
         let mut surfaces = [0usize; 3];
         for k in 0..3 {
-            let s = rng.random_range(0..SURFACES.len());
-            let surf = &SURFACES[s];
+            let s = rng.random_range(0..surfaces_in.len());
+            let surf = &surfaces_in[s];
             let x = rng.random_range(surf.min[0]..surf.max[0]);
             let y = rng.random_range(surf.min[1]..surf.max[1]);
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);

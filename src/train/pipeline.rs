@@ -222,7 +222,12 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     if !data_dir.join(META_FILE).exists() {
         let partial =
             data_dir.exists() && std::fs::read_dir(&data_dir).map(|mut d| d.next().is_some()).unwrap_or(false);
-        println!("no dataset in {}: collecting {} frames", data_dir.display(), cfg.collect.frames);
+        println!(
+            "no dataset in {}: collecting {} + {} validation frames",
+            data_dir.display(),
+            cfg.collect.frames,
+            cfg.collect.validation_frames
+        );
         crate::play::collect::collect(
             cfg,
             &data_dir,
