@@ -2,7 +2,8 @@
 //! the binary; `--config FILE` replaces it. Unknown keys and out-of-range values are rejected
 //! before any work starts, with an error naming the file, the key and the value.
 
-use crate::nn::lmp::SkillAction;
+use crate::nn::models::lmp::SkillAction;
+pub use crate::sim::config::{RenderConfig, SimConfig};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -36,8 +37,9 @@ fn default_eval() -> EvalConfig {
 }
 
 /// Which agent `dtamp evaluate` runs.
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum AgentKind {
     /// Plan once, follow the milestones (the paper's DTAMP).
     Dtamp,
@@ -109,8 +111,9 @@ impl AgentKind {
 }
 
 /// Which evaluation pairs a run is scored on (`eval.protocol`).
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Protocol {
     /// One pair per (teleoperator skill window, n): pairs start where the work starts, every pair
     /// is its own event (the primary protocol; `data::index`).
@@ -135,8 +138,9 @@ impl Protocol {
 pub const REFERENCE_ROLLOUTS: usize = 100;
 
 /// What `calvin-train` trains (`train.method`, `--method`): DTAMP, its ablations, or a baseline.
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Method {
     /// Play-LMP pretraining → skill labels → DTAMP (the paper's CALVIN method).
     #[default]
@@ -222,8 +226,9 @@ pub enum MilestoneRule {
 }
 
 /// Which reverse process plans the milestones at evaluation.
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum EvalSampler {
     /// `planner.sampler` of the network configuration.
     Config,
@@ -285,12 +290,37 @@ pub struct EvalConfig {
     pub delta_target: Option<f64>,
 }
 
+impl EvalConfig {
+    /// The planner settings at evaluation: the network config's, with this section's ablations.
+    pub fn planner(&self, base: &crate::nn::config::PlannerConfig) -> crate::nn::config::PlannerConfig {
+        use crate::nn::config::SamplerKind;
+        let mut p = base.clone();
+        p.sampler = match self.sampler {
+            EvalSampler::Config => p.sampler,
+            EvalSampler::Ddpm => SamplerKind::Ddpm,
+            EvalSampler::Ddim => SamplerKind::Ddim,
+            EvalSampler::PaperEq10 => SamplerKind::PaperEq10,
+        };
+        if let Some(k) = self.ddim_steps {
+            p.ddim_steps = k;
+        }
+        if let Some(g) = self.guidance {
+            p.guidance = g;
+        }
+        if let Some(d) = self.delta_target {
+            p.delta_target = d;
+        }
+        p
+    }
+}
+
 fn one_thread() -> usize {
     1
 }
 
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum PairOrder {
     /// Every number of tasks shortest first (the reference's multi-task `lh_easy` order).
     Shortest,
@@ -327,8 +357,7 @@ pub struct TrainConfig {
     pub dtamp_steps: usize,
     /// Planner-only updates after the DTAMP stage (ours; 0 = the reference, which trains the
     /// planner only jointly): the encoders are frozen, every training frame is encoded once into its
-    /// milestone code, and ε_θ alone is trained on those codes (tens of ms per update on CPU
-    /// against the joint update's 0.4 s).
+    /// milestone code, and ε_θ alone is trained on those codes (a fraction of a joint update's cost).
     #[serde(default)]
     pub planner_steps: usize,
     /// Sequences per planner-only update.
@@ -424,41 +453,6 @@ pub enum ActionLabel {
     Measured,
 }
 
-/// Simulator and controller settings (`[sim]`).
-#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct SimConfig {
-    /// Physics steps per control step (control runs at 1 / (substeps · timestep) Hz).
-    pub substeps: usize,
-    /// Metres of target motion per unit of relative position action (CALVIN: 0.02).
-    pub max_rel_pos: f64,
-    /// Radians of target rotation per unit of relative orientation action (CALVIN: 0.05).
-    pub max_rel_orn: f64,
-    /// Speed limit on the joint targets, rad/s.
-    pub max_joint_vel: f64,
-    pub ik_iterations: usize,
-    /// Damping λ of the damped-least-squares IK.
-    pub ik_damping: f64,
-    /// Gain of the null-space pull toward the home posture.
-    pub ik_null_gain: f64,
-    pub workspace_min: [f64; 3],
-    pub workspace_max: [f64; 3],
-    /// Physics steps after a reset so that placed blocks come to rest.
-    pub settle_steps: usize,
-    /// Robustness experiment (paper Table 5): with this probability a control step executes a
-    /// uniformly random action instead of the commanded one (collection and evaluation).
-    #[serde(default)]
-    pub random_action_prob: f64,
-}
-
-/// Camera image sizes (`[render]`).
-#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct RenderConfig {
-    pub static_size: u32,
-    pub gripper_size: u32,
-}
-
 impl Config {
     /// The embedded CPU default.
     pub fn default_cpu() -> Config {
@@ -492,7 +486,9 @@ impl Config {
         Ok(cfg)
     }
 
-    fn validate(&self, file: &str) -> Result<(), ConfigError> {
+    /// Checks every section; `file` names where the values came from (a config file, or "the
+    /// command line" after overrides were applied).
+    pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
         let bad = |key: &str, value: String, reason: &str| {
             Err(ConfigError::Invalid { file: file.into(), key: key.into(), value, reason: reason.into() })
         };

@@ -25,7 +25,7 @@ fn temp_dir(name: &str) -> PathBuf {
 
 fn episode(cfg: &Config, index: usize, seed: u64) -> store::EpisodeData {
     let scene = Scene::load(64).unwrap();
-    let mut env = Env::with_renderer(scene, cfg).unwrap();
+    let mut env = Env::with_renderer(scene, &cfg.sim, &cfg.render).unwrap();
     generate_episode(&mut env, cfg, index, seed, &Progress::default()).unwrap()
 }
 
@@ -92,7 +92,7 @@ fn a_crashing_worker_is_replaced_and_the_run_completes() {
     let scene = Scene::load(64).unwrap();
     let factory: EnvFactory = {
         let cfg = cfg.clone();
-        Arc::new(move |_| Ok(Env::new(Arc::clone(&scene), &cfg)))
+        Arc::new(move |_| Ok(Env::new(Arc::clone(&scene), &cfg.sim)))
     };
     let pool = EnvPool::new(2, factory);
     let results = pool.map((0..8u64).collect(), |env, i| {
@@ -156,7 +156,7 @@ fn collection_replays_and_indexes_correctly() {
     // Replay: reset to the first recorded state, re-execute the executed relative actions; the
     // simulator is deterministic, so every state and every annotated task is reproduced.
     let scene = Scene::load(64).unwrap();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     let n = env.physics_state_len();
     for ep in &ds.meta.episodes {
         let first = ds.low(ep.start).unwrap();

@@ -1,10 +1,11 @@
 //! The evaluation harness: the replay agent re-executes recorded pairs (a check of resets, goal
 //! rendering, the oracle and horizons), and bad input gives clear errors.
 
+use dtamp::agent::factory::replay_agent;
 use dtamp::config::{AgentKind, Config, Protocol};
 use dtamp::data::store::Dataset;
 use dtamp::eval::rollout::run_rollouts;
-use dtamp::eval::{EvalOpts, replay_agent, select_pairs, specs};
+use dtamp::eval::{EvalOpts, select_pairs, specs};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

@@ -43,14 +43,14 @@ fn home_euler(env: &Env) -> [f64; 3] {
 #[test]
 fn home_pose_matches_calvin_and_fk_matches_mujoco() {
     let (cfg, scene) = setup();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     env.reset(3);
     let o = env.robot_obs();
     for k in 0..15 {
         assert!((o[k] - CALVIN_NEUTRAL[k]).abs() < 2e-4, "robot_obs[{k}] = {} vs CALVIN {}", o[k], CALVIN_NEUTRAL[k]);
     }
     for t in 0..60 {
-        env.step(&dtamp::bench::wander_action(t)).unwrap();
+        env.step(&dtamp::bench::sim::wander_action(t)).unwrap();
         let fk = env.kinematics().fk(&env.arm_joints());
         let (site, rot) = env.tcp_pose_rot();
         assert!(math::norm(math::sub(fk.tcp_pos, site)) < 1e-9, "FK {:?} vs MuJoCo {:?}", fk.tcp_pos, site);
@@ -62,10 +62,10 @@ fn home_pose_matches_calvin_and_fk_matches_mujoco() {
 fn same_seed_same_actions_give_identical_states() {
     let (cfg, scene) = setup();
     let run = |seed: u64| {
-        let mut env = Env::new(Arc::clone(&scene), &cfg);
+        let mut env = Env::new(Arc::clone(&scene), &cfg.sim);
         env.reset(seed);
         for t in 0..90 {
-            env.step(&dtamp::bench::wander_action(t)).unwrap();
+            env.step(&dtamp::bench::sim::wander_action(t)).unwrap();
         }
         (env.state(), env.robot_obs(), env.scene_obs())
     };
@@ -81,10 +81,10 @@ fn same_seed_same_actions_give_identical_states() {
 #[test]
 fn reset_to_round_trips_observations_and_images() {
     let (cfg, scene) = setup();
-    let mut env = Env::with_renderer(scene, &cfg).unwrap();
+    let mut env = Env::with_renderer(scene, &cfg.sim, &cfg.render).unwrap();
     env.reset(5);
     for t in 0..40 {
-        env.step(&dtamp::bench::wander_action(t)).unwrap();
+        env.step(&dtamp::bench::sim::wander_action(t)).unwrap();
     }
     let snap = env.state();
     let (ro, so) = (env.robot_obs(), env.scene_obs());
@@ -92,7 +92,7 @@ fn reset_to_round_trips_observations_and_images() {
     env.render_images(&mut img_a).unwrap();
     let mut cont_a = Vec::new();
     for t in 40..70 {
-        env.step(&dtamp::bench::wander_action(t)).unwrap();
+        env.step(&dtamp::bench::sim::wander_action(t)).unwrap();
         cont_a.push(env.robot_obs());
     }
     // Through the flat form, as the HDF5 store keeps it.
@@ -106,7 +106,7 @@ fn reset_to_round_trips_observations_and_images() {
     env.render_images(&mut img_b).unwrap();
     assert_eq!(img_a, img_b, "images after reset_to are identical");
     for (k, t) in (40..70).enumerate() {
-        env.step(&dtamp::bench::wander_action(t)).unwrap();
+        env.step(&dtamp::bench::sim::wander_action(t)).unwrap();
         assert_eq!(env.robot_obs(), cont_a[k], "replay diverged at step {t}");
     }
 }
@@ -114,7 +114,7 @@ fn reset_to_round_trips_observations_and_images() {
 #[test]
 fn relative_action_moves_tcp_by_the_commanded_amount() {
     let (cfg, scene) = setup();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     env.reset(0);
     // Tolerance: 5 mm after the arm has settled (position control with gravity compensation).
     for (axis, sign) in [(0usize, 1.0), (1, -1.0), (2, 1.0), (2, -1.0)] {
@@ -147,7 +147,7 @@ fn relative_action_moves_tcp_by_the_commanded_amount() {
 #[test]
 fn gripper_opens_and_closes() {
     let (cfg, scene) = setup();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     env.reset(0);
     assert!((env.gripper_width() - 0.08).abs() < 1e-3, "starts open");
     hold(&mut env, -1.0, 15).unwrap();
@@ -161,7 +161,7 @@ fn gripper_opens_and_closes() {
 #[test]
 fn pulling_the_drawer_handle_opens_the_drawer_and_changes_the_image() {
     let (cfg, scene) = setup();
-    let mut env = Env::with_renderer(scene, &cfg).unwrap();
+    let mut env = Env::with_renderer(scene, &cfg.sim, &cfg.render).unwrap();
     env.reset(0);
     let e = home_euler(&env);
     let mut before = env.new_images().unwrap();
@@ -182,7 +182,7 @@ fn pulling_the_drawer_handle_opens_the_drawer_and_changes_the_image() {
 #[test]
 fn pressing_the_button_toggles_the_led_and_back() {
     let (cfg, scene) = setup();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     env.reset(0);
     let e = home_euler(&env);
     let s = scale(&cfg);
@@ -203,7 +203,7 @@ fn pressing_the_button_toggles_the_led_and_back() {
 #[test]
 fn moving_the_switch_up_turns_the_bulb_on() {
     let (cfg, scene) = setup();
-    let mut env = Env::with_renderer(scene, &cfg).unwrap();
+    let mut env = Env::with_renderer(scene, &cfg.sim, &cfg.render).unwrap();
     env.reset(0);
     let e = home_euler(&env);
     let s = scale(&cfg);
@@ -239,7 +239,7 @@ fn moving_the_switch_up_turns_the_bulb_on() {
 #[test]
 fn images_are_real_pictures_and_cameras_differ() {
     let (cfg, scene) = setup();
-    let mut env = Env::with_renderer(scene, &cfg).unwrap();
+    let mut env = Env::with_renderer(scene, &cfg.sim, &cfg.render).unwrap();
     env.reset(2);
     let mut img = env.new_images().unwrap();
     env.render_images(&mut img).unwrap();
@@ -271,7 +271,7 @@ fn images_are_real_pictures_and_cameras_differ() {
 #[test]
 fn bad_actions_are_rejected_and_leave_the_state_untouched() {
     let (cfg, scene) = setup();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     env.reset(1);
     let before = env.state();
     for bad in [
@@ -287,7 +287,7 @@ fn bad_actions_are_rejected_and_leave_the_state_untouched() {
         assert_eq!(env.state(), before, "state untouched after {bad:?}");
     }
     // Out-of-range values are clipped to [-1, 1]: 5.0 behaves exactly like 1.0.
-    let mut twin = Env::new(Arc::clone(env.scene()), &cfg);
+    let mut twin = Env::new(Arc::clone(env.scene()), &cfg.sim);
     twin.reset(1);
     env.step(&[5.0, -3.0, 0.0, 0.0, 0.0, 9.0, 0.7]).unwrap();
     twin.step(&[1.0, -1.0, 0.0, 0.0, 0.0, 1.0, 1.0]).unwrap();
@@ -301,7 +301,7 @@ fn bad_actions_are_rejected_and_leave_the_state_untouched() {
 #[test]
 fn reset_places_blocks_on_surfaces_without_overlap() {
     let (cfg, scene) = setup();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     let mut surfaces_seen = std::collections::BTreeSet::new();
     for seed in 0..12 {
         env.reset(seed);

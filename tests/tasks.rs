@@ -209,7 +209,7 @@ fn every_task_has_a_test_and_sets_filter() {
 fn real_contacts_are_grouped_by_body_and_link() {
     let cfg = Config::default_cpu();
     let scene = Scene::load(200).unwrap();
-    let mut env = Env::new(scene, &cfg);
+    let mut env = Env::new(scene, &cfg.sim);
     let mut seen_plank = false;
     for seed in 0..8 {
         env.reset(seed);

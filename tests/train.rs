@@ -22,6 +22,16 @@ fn training() -> std::sync::MutexGuard<'static, ()> {
     TRAINING.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// What the command layer does after training: the run's own evaluation into `<run>/eval`.
+fn evaluate_run(s: &dtamp::train::pipeline::TrainSummary, seed: u64) -> dtamp::eval::report::Report {
+    let eo = dtamp::eval::EvalOpts {
+        dataset: Some(s.data_dir.clone()),
+        out: Some(s.run_dir.join("eval")),
+        ..dtamp::eval::EvalOpts::new(s.run_dir.clone(), seed, dtamp::nn::device::DeviceSpec::Cpu.device())
+    };
+    dtamp::eval::evaluate(&eo).unwrap()
+}
+
 fn opts(root: &Path, steps: Option<usize>, resume: bool) -> TrainOpts {
     dtamp::nn::device::set_cpu_threads(1);
     TrainOpts {
@@ -56,8 +66,10 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     assert!(metrics.lines().any(|l| l.contains("\"stage\":\"planner\"")));
     assert!(std::fs::read_to_string(run.join("timing.json")).unwrap().contains("planner_s"));
 
-    // The pipeline ended with the evaluation; the report's numbers match its per-rollout records.
-    assert!(s.eval.is_some(), "the evaluation ran");
+    // Training does not evaluate; the command layer does, as here (`<run>/eval`). The report's
+    // numbers match its per-rollout records.
+    assert!(!run.join("eval").exists(), "training alone writes no evaluation");
+    evaluate_run(&s, 3);
     let eval = run.join("eval");
     for f in ["report.md", "report.json", "success.png", "rollout_0.gif"] {
         assert!(eval.join(f).exists(), "eval/{f} written");
@@ -131,7 +143,7 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     // And the skill decoder's action rule, for DTAMP and for the Play-LMP baseline.
     let sampled = dtamp::eval::EvalOpts {
         planner: dtamp::eval::PlannerOverrides {
-            skill_action: Some(dtamp::nn::lmp::SkillAction::Sample),
+            skill_action: Some(dtamp::nn::models::lmp::SkillAction::Sample),
             ..Default::default()
         },
         ..thresholds
@@ -180,13 +192,13 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
         c.eval.batch = 3;
         let specs = dtamp::eval::specs(&pairs, &c.eval, 0);
         let d = c.eval.skill_duration;
-        let (_, lmp) = dtamp::train::run::load_lmp(run, &dev).unwrap();
+        let (_, lmp) = dtamp::run::load_lmp(run, &dev).unwrap();
         let mut agent = dtamp::agent::skill_replay::SkillReplayAgent::new(
             lmp,
             &ds,
             &pairs,
             d,
-            dtamp::nn::lmp::SkillAction::Mean,
+            dtamp::nn::models::lmp::SkillAction::Mean,
             0,
             "skill replay",
         )
@@ -195,10 +207,10 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
         let skills: Vec<usize> = recs.iter().map(|r| r.plans).collect();
         let n_long = (long.end - long.start).div_ceil(d);
         assert_eq!(skills, vec![n_long, 1, n_long], "each rollout replays its own pair's skills");
-        let (_, policy) = dtamp::train::run::load_policy(run, &dev).unwrap();
-        let recorded = dtamp::eval::recorded_milestones(&ds, &pairs, policy.nn.obs, d).unwrap();
+        let (_, policy) = dtamp::run::load_policy(run, &dev).unwrap();
+        let recorded = dtamp::agent::factory::recorded_milestones(&ds, &pairs, policy.nn.obs, d).unwrap();
         c.eval.agent = dtamp::config::AgentKind::DtampRecorded;
-        let mut agent = dtamp::eval::dtamp_agent(policy, &c.eval, 0, "recorded").with_recorded(recorded);
+        let mut agent = dtamp::agent::factory::dtamp_agent(policy, &c.eval, 0, "recorded").with_recorded(recorded);
         let recs = dtamp::eval::rollout::run_rollouts(&c, &ds, &specs, &mut agent, false).unwrap();
         let plan: Vec<usize> = recs.iter().map(|r| r.plan.len()).collect();
         let m_long = (long.start + d..long.end).step_by(d).count() + 1;
@@ -227,7 +239,7 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
         let m = dtamp::nn::dtamp::Dtamp::new(&nn, &dev).load_file(path);
         let s = nn.image_size;
         let x: Vec<f32> = (0..2 * 3 * s * s).map(|i| ((i % 17) as f32 / 8.5) - 1.0).collect();
-        let obs = dtamp::nn::perception::Obs::Rgb(Tensor::from_data(TensorData::new(x, [1, 2, 3, s, s]), &dev));
+        let obs = dtamp::nn::models::perception::Obs::Rgb(Tensor::from_data(TensorData::new(x, [1, 2, 3, s, s]), &dev));
         m.encode(&obs).try_into_vec_as::<f32>().unwrap()
     };
     let a = out(run.join("checkpoints/dtamp/step_00000016/model.bpk"));
@@ -273,10 +285,12 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
         assert!((a0 - b0).abs() <= 1e-12 * b0.abs() && (a1 - b1).abs() <= 1e-12 * b1.abs(), "{a:?} against {b:?}");
     }
     assert!(s3.dtamp_first_last.unwrap().0.is_finite());
-    // Data and evaluation ran again (added); labels were reused; the trained stages keep their rows'
-    // times (the last row is written just before the stage's last checkpoint).
-    let (a, b) = (s2.seconds, s3.seconds);
-    assert!(b[0] > a[0] && b[5] > a[5] && b[2] >= a[2] && a[2] > 0.0, "{a:?} then {b:?}");
+    // Data loading ran again (added); labels were reused; the trained stages keep their rows' times
+    // (the last row is written just before the stage's last checkpoint); training alone spends no
+    // evaluation time.
+    use dtamp::train::timing::Part;
+    let (a, b) = (Part::ALL.map(|p| s2.timing.seconds(p)), Part::ALL.map(|p| s3.timing.seconds(p)));
+    assert!(b[0] > a[0] && b[5] == 0.0 && b[2] >= a[2] && a[2] > 0.0, "{a:?} then {b:?}");
     assert!([1, 3, 4].iter().all(|&i| b[i] >= 0.5 * a[i] && b[i] > 0.0), "{a:?} then {b:?}");
     let timing = std::fs::read_to_string(s3.run_dir.join("timing.json")).unwrap();
     assert!(timing.contains("\"segments\": 3"), "{timing}");
@@ -299,10 +313,11 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
 fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
     let _guard = training();
     use burn::prelude::*;
+    use dtamp::data::batch::sampler_config;
     use dtamp::data::sampler::{PlayData, STATE_DIM, Sampler};
-    use dtamp::nn::lmp::Lmp;
-    use dtamp::nn::perception::Obs;
-    use dtamp::train::pipeline::{label_skills, sampler_config};
+    use dtamp::nn::models::lmp::Lmp;
+    use dtamp::nn::models::perception::Obs;
+    use dtamp::train::pipeline::label_skills;
     use std::sync::Arc;
     let mut nn = dtamp::nn::config::NnConfig::tiny();
     nn.lmp.window = 10; // lengths 8..=10, so windows of 8 and 9 frames are padded
@@ -364,7 +379,7 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
     let norm = std::fs::read_to_string(s.run_dir.join("state_normalizer.json")).unwrap();
     assert!(norm.contains("min") && norm.contains("max"), "the run keeps its state normaliser");
     assert!(!s.run_dir.join("reconstructions.png").exists(), "no decoder in state mode");
-    assert!(s.eval.is_some(), "the state-mode agent was evaluated");
+    evaluate_run(&s, 3);
     assert!(s.run_dir.join("eval/report.json").exists());
     // The planner probe measures the run's planner on validation sequences, then trains it further
     // on the frozen codes: its held-out diffusion loss falls.
@@ -459,7 +474,7 @@ fn every_method_trains_and_evaluates_end_to_end() {
         if method == Method::Gcbc {
             assert!(metrics.contains("\"stage\":\"gcbc\"") && !metrics.contains("critic"), "GCBC trains BC only");
         }
-        assert!(s.eval.is_some(), "{agent} was evaluated");
+        evaluate_run(&s, 3);
         let report: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(run.join("eval/report.json")).unwrap()).unwrap();
         assert_eq!(report["agent"].as_str().unwrap(), agent);
@@ -496,15 +511,29 @@ fn every_method_trains_and_evaluates_end_to_end() {
 #[test]
 fn seeds_train_separately_and_are_compared_as_one_method() {
     let _guard = training();
+    // Through the command line: `calvin-train --seeds 2` trains, evaluates and compares.
     let (mut cfg, root) = tiny("seeds");
     // Play-LMP: the cheapest method with an evaluation.
     cfg.train.method = dtamp::config::Method::PlayLmp;
     cfg.train.lmp_steps = 4;
     cfg.eval.rollouts = Some(2);
-    let (runs, compare) = dtamp::train::pipeline::calvin_train_seeds(&cfg, &opts(&root, None, false), 2).unwrap();
-    let names: Vec<String> = runs.iter().map(|r| r.run_dir.file_name().unwrap().to_string_lossy().into()).collect();
-    assert_eq!(names, ["tiny-s3", "tiny-s4"], "runs are named by seed (opts seed 3)");
-    let dir = compare.expect("both seeds were evaluated");
+    std::fs::create_dir_all(&root).unwrap();
+    let config = root.join("seeds.toml");
+    std::fs::write(&config, cfg.to_toml()).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dtamp"))
+        .args(["calvin-train", "--seeds", "2", "--seed", "3", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(root.join("runs"))
+        .env("OMP_WAIT_POLICY", "PASSIVE")
+        .output()
+        .unwrap();
+    let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{log}");
+    for name in ["tiny-s3", "tiny-s4"] {
+        assert!(root.join("runs").join(name).join("eval/report.json").exists(), "runs are named by seed: {log}");
+    }
+    let dir = root.join("runs/tiny-seeds");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("compare.json")).unwrap()).unwrap();
     let methods = json.as_array().unwrap();

@@ -5,22 +5,18 @@
 //!    for a skill z = π_ψ(s, g^a_k);
 //! 3. the frozen Play-LMP skill decoder turns (frames since the skill started, z) into a 7-d action.
 //!
-//! Without a skill decoder (DTAMP−LMP and GCBC runs) the actor's output is the raw 7-d action and
-//! the actor is asked every step.
-//!
-//! [`PlanMode`]: plan once, re-plan the rest from g(s) to g_goal whenever a milestone is reached
-//! (DTAMP + Replanning), or no planner at all (the only milestone is g_goal).
-//! All network calls are batched over the active rollouts.
+//! (Design notes: docs/design.md, "Module notes", `agent/dtamp.rs`.)
 
 use super::milestones::{MilestoneTracker, TrackerParams, subsample};
 use super::{
     Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, actions_from, decode_step, observation_tensor,
     rows, to_vec,
 };
+use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::{NnConfig, ObsMode, PlannerConfig};
 use crate::nn::dtamp::Dtamp;
-use crate::nn::lmp::{SkillAction, SkillDecoder};
-use crate::nn::perception::{MinMaxNormalizer, Obs};
+use crate::nn::models::lmp::{SkillAction, SkillDecoder};
+use crate::nn::models::perception::Obs;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -197,6 +193,10 @@ fn tracker(a: &mut DtampAgent, s: usize) -> &mut MilestoneTracker {
 impl Agent for DtampAgent {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    fn set_name(&mut self, name: String) {
+        self.name = name;
     }
 
     fn needs_images(&self) -> bool {

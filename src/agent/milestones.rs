@@ -46,6 +46,18 @@ pub struct TrackerParams {
     pub skill_duration: usize,
 }
 
+impl TrackerParams {
+    /// The milestone-following settings of an `[eval]` section.
+    pub fn of(e: &crate::config::EvalConfig) -> TrackerParams {
+        TrackerParams {
+            rule: e.milestone_rule,
+            delta: e.delta as f32,
+            tau_lim: e.tau_lim,
+            skill_duration: e.skill_duration,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct MilestoneTracker {
     p: TrackerParams,

@@ -8,6 +8,7 @@
 //! action per active slot per step, so the networks see batches instead of single frames.
 
 pub mod dtamp;
+pub mod factory;
 pub mod milestones;
 pub mod play_lmp;
 pub mod replay;
@@ -15,11 +16,12 @@ pub mod skill_replay;
 pub mod trivial;
 
 use crate::data::augment::normalize_chw;
+use crate::data::normalize::MinMaxNormalizer;
 use crate::data::sampler::STATE_DIM;
 use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, ObsMode};
-use crate::nn::lmp::{DecoderState, SkillAction, SkillDecoder};
-use crate::nn::perception::{MinMaxNormalizer, Obs};
+use crate::nn::models::lmp::{DecoderState, SkillAction, SkillDecoder};
+use crate::nn::models::perception::Obs;
 use crate::sim::env::ROBOT_OBS_DIM;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
@@ -76,6 +78,9 @@ pub trait Agent {
 
     /// Ends rollout `slot` and returns what the agent recorded.
     fn finish(&mut self, slot: usize) -> AgentTrace;
+
+    /// Renames the agent in its reports (e.g. "DTAMP [DDPM-300]"); fixed names ignore it.
+    fn set_name(&mut self, _name: String) {}
 }
 
 /// A (B, 1, …) network input from observations: the normalised image (rgb) or the min–max

@@ -6,9 +6,9 @@
 use super::{
     Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, decode_step, observation_tensor, rows, to_vec,
 };
+use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::{NnConfig, ObsMode};
-use crate::nn::lmp::{Lmp, SkillAction};
-use crate::nn::perception::MinMaxNormalizer;
+use crate::nn::models::lmp::{Lmp, SkillAction};
 use anyhow::Result;
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -64,6 +64,10 @@ impl PlayLmpAgent {
 impl Agent for PlayLmpAgent {
     fn name(&self) -> &str {
         &self.label
+    }
+
+    fn set_name(&mut self, name: String) {
+        self.label = name;
     }
 
     fn needs_images(&self) -> bool {

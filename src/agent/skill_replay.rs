@@ -15,8 +15,8 @@ use super::{
 use crate::data::sampler::window_slot;
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::ObsMode;
-use crate::nn::lmp::SkillAction;
-use crate::nn::perception::Obs;
+use crate::nn::models::lmp::SkillAction;
+use crate::nn::models::perception::Obs;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -122,6 +122,10 @@ fn recognise(policy: &LmpPolicy, ds: &Dataset, windows: &[(usize, usize)]) -> Re
 impl Agent for SkillReplayAgent {
     fn name(&self) -> &str {
         &self.label
+    }
+
+    fn set_name(&mut self, name: String) {
+        self.label = name;
     }
 
     fn needs_images(&self) -> bool {

@@ -1,21 +1,7 @@
 //! The evaluation pair indexes of the validation episodes: pairs of (start, end) frames whose
 //! oracle verdict is exactly n ∈ {1, 2, 3} tasks, for two protocols.
 //!
-//! **Windows** (the primary protocol, `window_pairs`): a pair starts where the teleoperator's work
-//! starts — the first frame of a skill window whose task the oracle confirmed — and one pair is made
-//! per (window, n), so every pair is an event of its own. The n-task pair of window k targets the
-//! tasks of the n task windows k, k+1, … (idle motions, put-downs and failed attempts skipped) and
-//! ends at the earliest frame after which exactly those n tasks hold relative to the start. A window
-//! whose hand starts where its first task acts is no test of that task: the caller marks which
-//! windows are tests (a minimum distance to the task's object, and the task not completing while
-//! the arm stands still — `play::collect`).
-//!
-//! **Reference** (`pairs`, the released script's): for each start frame and each distinct verdict
-//! the *earliest* end frame with that verdict; the reference and TACO-RL take the shortest first.
-//!
-//! Length limits for both: end − start > 10 (the reference's `prepare_tasks`) and end − start <
-//! `max_len[n−1]`. The scene info of every frame is recomputed by restoring its `sim_state`, which
-//! gives exactly the contacts seen during collection.
+//! (Design notes: docs/design.md, "Module notes", `data/index.rs`.)
 
 use super::store::{Pair, Window};
 use crate::sim::tasks::{SceneInfo, TaskSet, completed_tasks};

@@ -9,7 +9,7 @@
 
 use super::augment::{AugmentConfig, Draw, augment_chw, normalize_chw};
 use super::store::EpisodeData;
-use crate::nn::perception::MinMaxNormalizer;
+use crate::data::normalize::MinMaxNormalizer;
 use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

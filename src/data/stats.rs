@@ -231,8 +231,8 @@ impl DataStats {
 pub fn write(stats: &DataStats, name: &str, dir: &std::path::Path) -> anyhow::Result<()> {
     use crate::viz::plot::{Chart, Series, save_chart};
     std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
-    crate::eval::report::atomic_write(&dir.join("stats.md"), stats.markdown(name).as_bytes())?;
-    crate::eval::report::atomic_write(&dir.join("stats.json"), serde_json::to_string_pretty(stats)?.as_bytes())?;
+    crate::util::atomic_write(&dir.join("stats.md"), stats.markdown(name).as_bytes())?;
+    crate::util::atomic_write(&dir.join("stats.json"), serde_json::to_string_pretty(stats)?.as_bytes())?;
     for d in &stats.dims {
         let w = 2.0 / BINS as f64;
         let points: Vec<[f64; 2]> = d

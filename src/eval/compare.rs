@@ -3,7 +3,8 @@
 //! method: their per-seed success rates give mean ± std (sample std, as the paper reports), and
 //! their pooled rollouts a 95 % Wilson interval. Every number comes from the per-rollout records.
 
-use super::report::{atomic_write, mean, tasks_done, tasks_label, wilson};
+use super::report::{mean, tasks_done, tasks_label, wilson};
+use crate::util::atomic_write;
 use crate::viz::plot::{BarGroup, Chart, save_chart};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -79,7 +80,7 @@ pub fn report_path(p: &Path) -> PathBuf {
     } else if p.join("report.json").exists() {
         p.join("report.json")
     } else {
-        p.join("eval").join("report.json")
+        crate::run::RunDir::new(p).eval().join("report.json")
     }
 }
 

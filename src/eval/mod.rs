@@ -9,17 +9,10 @@ pub mod dump;
 pub mod report;
 pub mod rollout;
 
-use crate::agent::dtamp::{DtampAgent, DtampPolicy, PlanMode};
-use crate::agent::milestones::TrackerParams;
-use crate::agent::play_lmp::PlayLmpAgent;
-use crate::agent::replay::ReplayAgent;
-use crate::agent::skill_replay::SkillReplayAgent;
-use crate::agent::trivial::{RandomAgent, ZeroAgent};
-use crate::agent::{Agent, Observation, recorded_observation};
 use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder, Protocol, REFERENCE_ROLLOUTS};
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::{PlannerConfig, SamplerKind};
-use crate::nn::lmp::SkillAction;
+use crate::nn::models::lmp::SkillAction;
 use crate::sim::tasks::TaskSet;
 use anyhow::{Context, Result, bail};
 use burn::prelude::Device;
@@ -283,31 +276,10 @@ pub fn check_compatible(run_cfg: &Config, ds: &Dataset, what: &str) -> Result<()
     Ok(())
 }
 
-/// The planner settings at evaluation: the network config's, with the `[eval]` ablations applied.
-pub fn planner_config(base: &PlannerConfig, e: &EvalConfig) -> PlannerConfig {
-    let mut p = base.clone();
-    p.sampler = match e.sampler {
-        EvalSampler::Config => p.sampler,
-        EvalSampler::Ddpm => SamplerKind::Ddpm,
-        EvalSampler::Ddim => SamplerKind::Ddim,
-        EvalSampler::PaperEq10 => SamplerKind::PaperEq10,
-    };
-    if let Some(k) = e.ddim_steps {
-        p.ddim_steps = k;
-    }
-    if let Some(g) = e.guidance {
-        p.guidance = g;
-    }
-    if let Some(d) = e.delta_target {
-        p.delta_target = d;
-    }
-    p
-}
-
 /// The planner variant in words, when it differs from the run's own evaluation settings
 /// (e.g. "DDPM-300", "DDIM-5", "guidance Δ_target 0.1", "no guidance"); empty otherwise.
 fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalConfig) -> Vec<String> {
-    let (p, base) = (planner_config(nn, e), planner_config(nn, run));
+    let (p, base) = (e.planner(nn), run.planner(nn));
     let mut v = Vec::new();
     if p.sampler != base.sampler || (p.sampler == SamplerKind::Ddim && p.ddim_steps != base.ddim_steps) {
         v.push(match p.sampler {
@@ -332,15 +304,6 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
 /// "skill action mode" when the decoder's action rule differs from the run's own.
 fn skill_action_variant(e: &EvalConfig, run: &EvalConfig) -> Option<String> {
     (e.skill_action != run.skill_action).then(|| format!("skill action {}", e.skill_action.name()))
-}
-
-pub fn tracker_params(e: &EvalConfig) -> TrackerParams {
-    TrackerParams {
-        rule: e.milestone_rule,
-        delta: e.delta as f32,
-        tau_lim: e.tau_lim,
-        skill_duration: e.skill_duration,
-    }
 }
 
 /// The report label of an agent on a run of `method` (e.g. "DTAMP−LMP + Replanning").
@@ -370,49 +333,6 @@ fn with_variant(label: String, variant: &[String]) -> String {
     if variant.is_empty() { label } else { format!("{label} [{}]", variant.join(", ")) }
 }
 
-/// The DTAMP-network agent of a run (DTAMP, its ablations, GCBC); `label` names its reports.
-pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) -> DtampAgent {
-    let planner = planner_config(&policy.nn.planner, e);
-    let mode = match e.agent {
-        AgentKind::DtampReplan => PlanMode::Replan,
-        AgentKind::DtampRecorded => PlanMode::Recorded,
-        AgentKind::DtampNoPlanner | AgentKind::Gcbc => PlanMode::None,
-        AgentKind::Dtamp
-        | AgentKind::Replay
-        | AgentKind::PlayLmp
-        | AgentKind::SkillReplay
-        | AgentKind::Random
-        | AgentKind::Zero => PlanMode::Once,
-    };
-    DtampAgent::new(policy, planner, tracker_params(e), mode, e.skill_action, seed, label)
-}
-
-/// Each pair's recorded frames start + kD (k ≥ 1, before its end) as milestone observations, in
-/// pair order (`Episode::id`).
-pub fn recorded_milestones(
-    ds: &Dataset,
-    pairs: &[Pair],
-    mode: crate::nn::config::ObsMode,
-    spacing: usize,
-) -> Result<Vec<Vec<Observation>>> {
-    pairs
-        .iter()
-        .map(|p| {
-            let frames = (p.start + spacing.max(1)..p.end).step_by(spacing.max(1));
-            frames.map(|f| recorded_observation(ds, mode, f)).collect::<Result<Vec<_>>>()
-        })
-        .collect()
-}
-
-/// The replay agent for `pairs` (the actions executed at their frames, read from the dataset).
-pub fn replay_agent(ds: &Dataset, pairs: &[Pair]) -> Result<ReplayAgent> {
-    let mut actions = vec![[0.0; 7]; ds.frames()];
-    for p in pairs {
-        actions[p.start..p.end].copy_from_slice(&ds.exec_actions(p.start, p.end)?);
-    }
-    Ok(ReplayAgent::new(actions))
-}
-
 /// The specs of `pairs` with the configured horizons; the first `keep` keep their frames.
 pub fn specs(pairs: &[Pair], e: &EvalConfig, keep: usize) -> Vec<RolloutSpec> {
     pairs
@@ -432,7 +352,7 @@ fn eval_setup(o: &EvalOpts) -> Result<(Config, PathBuf)> {
     let pairs_dir = o.pairs_from.clone().or_else(|| o.dataset.clone());
     match &o.run {
         Some(run) => {
-            let cfg = crate::train::run::run_config(run)?;
+            let cfg = crate::run::run_config(run)?;
             let dir = pairs_dir.unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
             Ok((cfg, dir))
         }
@@ -479,69 +399,43 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     let mut cfg = cfg;
     cfg.eval = e.clone();
     if let Some(p) = o.random_action_prob {
-        if !(0.0..=1.0).contains(&p) {
-            bail!("--random-action-prob {p}: must be a probability in [0, 1]");
-        }
         cfg.sim.random_action_prob = p;
     }
+    cfg.validate("the evaluation's settings (the run's config and the command line)")?;
     let method = cfg.train.method;
     let run = o.run.as_deref();
-    let needs_run = || run.ok_or_else(|| anyhow::anyhow!("--agent {}: needs a trained run (--run)", e.agent.name()));
-    let mut obs = None;
-    let (mut agent, gifs, variant): (Box<dyn Agent>, usize, Vec<String>) = match e.agent {
-        AgentKind::Replay => (Box::new(replay_agent(&ds, &pairs)?), 0, protocol),
-        AgentKind::Random => (Box::new(RandomAgent::new(o.seed)), 0, protocol),
-        AgentKind::Zero => (Box::new(ZeroAgent::default()), 0, protocol),
-        AgentKind::PlayLmp => {
-            let (run_cfg, policy) = crate::train::run::load_lmp(needs_run()?, &o.device)?;
-            obs = Some(policy.nn.obs);
-            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(protocol).collect();
-            let mut agent = PlayLmpAgent::new(policy, e.skill_duration, e.skill_action, o.seed);
-            agent.set_label(with_variant(agent_label(method, e.agent), &variant));
-            (Box::new(agent), e.gif_rollouts, variant)
-        }
-        AgentKind::SkillReplay => {
-            let (run_cfg, policy) = crate::train::run::load_lmp(needs_run()?, &o.device)?;
-            obs = Some(policy.nn.obs);
-            let variant: Vec<String> = skill_action_variant(&e, &run_cfg.eval).into_iter().chain(protocol).collect();
-            let label = with_variant(agent_label(method, e.agent), &variant);
-            let agent = SkillReplayAgent::new(policy, &ds, &pairs, e.skill_duration, e.skill_action, o.seed, &label)?;
-            (Box::new(agent), e.gif_rollouts, variant)
-        }
-        AgentKind::Dtamp
-        | AgentKind::DtampReplan
-        | AgentKind::DtampNoPlanner
-        | AgentKind::DtampRecorded
-        | AgentKind::Gcbc => {
-            let run = needs_run()?;
-            let (run_cfg, policy) = crate::train::run::load_policy(run, &o.device)?;
-            if e.agent == AgentKind::Gcbc && method != Method::Gcbc {
-                bail!(
-                    "{}: --agent gcbc needs a run trained with --method gcbc (this one: {})",
-                    run.display(),
-                    method.name()
-                );
-            }
-            if method == Method::Gcbc && e.agent != AgentKind::Gcbc {
-                bail!("{}: a gcbc run has no planner or skills; evaluate it with --agent gcbc", run.display());
-            }
-            let variant = planner_variant(&policy.nn.planner, policy.nn.diffusion.steps, &e, &run_cfg.eval);
-            let variant = if e.agent == AgentKind::Gcbc { vec![] } else { variant };
-            let variant: Vec<String> = variant.into_iter().chain(protocol).collect();
-            let label = with_variant(agent_label(method, e.agent), &variant);
-            let obs_mode = policy.nn.obs;
-            obs = Some(obs_mode);
-            let mut agent = dtamp_agent(policy, &e, o.seed, &label);
-            if e.agent == AgentKind::DtampRecorded {
-                agent = agent.with_recorded(recorded_milestones(&ds, &pairs, obs_mode, e.skill_duration)?);
-            }
-            (Box::new(agent), e.gif_rollouts, variant)
-        }
+    let built = crate::agent::factory::make_agent(&crate::agent::factory::Setup {
+        kind: e.agent,
+        method,
+        run,
+        ds: &ds,
+        pairs: &pairs,
+        eval: &e,
+        seed: o.seed,
+        device: &o.device,
+    })?;
+    let mut agent = built.agent;
+    let obs = built.nn.as_ref().map(|nn| nn.obs);
+    // The agent's variant against the run's own evaluation settings (planner, δ, τ_lim, skill
+    // action), then the protocol's.
+    let own: Vec<String> = match (&built.nn, &built.run_eval) {
+        (Some(nn), Some(run_eval)) => match e.agent {
+            AgentKind::PlayLmp | AgentKind::SkillReplay => skill_action_variant(&e, run_eval).into_iter().collect(),
+            AgentKind::Gcbc => vec![],
+            _ => planner_variant(&nn.planner, nn.diffusion.steps, &e, run_eval),
+        },
+        _ => vec![],
     };
+    let variant: Vec<String> = own.into_iter().chain(protocol).collect();
+    let gifs = if e.agent.is_trivial() { 0 } else { e.gif_rollouts };
+    if !e.agent.is_trivial() {
+        agent.set_name(with_variant(agent_label(method, e.agent), &variant));
+    }
     // The report's label: the agent (with its variant), and the robustness experiment's noise level
     // when there is one (so that `compare` keeps runs at different p apart).
     let p = cfg.sim.random_action_prob;
-    let name = with_variant(agent.name().to_string(), if e.agent.is_trivial() { &variant } else { &[] });
+    let name =
+        if e.agent.is_trivial() { with_variant(agent.name().to_string(), &variant) } else { agent.name().into() };
     let label = if p > 0.0 { format!("{name} [random actions p = {p}]") } else { name };
     let out = match (&o.out, run) {
         (Some(out), _) => out.clone(),
@@ -552,7 +446,8 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     };
     // The output folder is made (and must be writable) before the rollouts, not after them.
     std::fs::create_dir_all(&out).with_context(|| format!("creating the report folder {}", out.display()))?;
-    report::atomic_write(&out.join(".writable"), b"").with_context(|| format!("{} is not writable", out.display()))?;
+    crate::util::atomic_write(&out.join(".writable"), b"")
+        .with_context(|| format!("{} is not writable", out.display()))?;
     let _ = std::fs::remove_file(out.join(".writable"));
     println!("evaluating {label} on {} {} pairs from {}", pairs.len(), e.protocol.name(), data_dir.display());
     let t0 = Instant::now();
@@ -644,7 +539,7 @@ pub struct DumpOpts {
 /// Runs the run's DTAMP agent on `pairs` validation pairs and writes, per pair, the milestone strip
 /// (`strip_<i>.png`) and the rollout GIF (`rollout_<i>.gif`). Returns the strip paths.
 pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
-    let mut cfg = crate::train::run::run_config(&o.run)?;
+    let mut cfg = crate::run::run_config(&o.run)?;
     if !(1..=3).contains(&o.tasks) {
         bail!("--tasks: {} is not a number of tasks (1, 2 or 3)", o.tasks);
     }
@@ -661,12 +556,12 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
     let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
     let ds = Dataset::open(&data_dir)?;
     let pairs = select_pairs(&ds, &e, None)?;
-    let (_, policy) = crate::train::run::load_policy(&o.run, &o.device)?;
+    let (_, policy) = crate::run::load_policy(&o.run, &o.device)?;
     if policy.dtamp.decoder.is_none() {
         bail!("{}: a state-mode run has no image decoder to dump milestones with", o.run.display());
     }
     let label = agent_label(cfg.train.method, e.agent);
-    let mut agent = dtamp_agent(policy, &e, o.seed, &label);
+    let mut agent = crate::agent::factory::dtamp_agent(policy, &e, o.seed, &label);
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, pairs.len()), &mut agent, o.show_progress)?;
     let out = o.out.clone().unwrap_or_else(|| o.run.join("milestones"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;

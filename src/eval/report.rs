@@ -4,6 +4,7 @@
 
 use super::rollout::RolloutRecord;
 use crate::agent::milestones::{Switch, SwitchCause};
+use crate::util::atomic_write;
 use crate::viz::plot::{BarGroup, Chart, save_chart};
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -357,14 +358,6 @@ impl Report {
         }
         Ok(())
     }
-}
-
-/// Writes a file through a temporary sibling and a rename.
-pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
 }
 
 #[cfg(test)]

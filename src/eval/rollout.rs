@@ -3,12 +3,7 @@
 //! steps are spread over the `EnvPool` workers. A rollout's simulator state travels with its jobs
 //! (`SimState` restores exactly), so any worker can step any rollout.
 //!
-//! Protocol (reference §5, CALVIN §6.4): reset to the goal state and render the goal image, reset
-//! to the start state and take `start_info`; after every step the rollout succeeds when every
-//! target task holds relative to the start (oracle); it ends at success or at the horizon.
-//! With `sim.random_action_prob` = p, each step executes a uniformly random action with
-//! probability p instead of the agent's (the robustness experiment; the draws depend only on the
-//! pair, so every agent meets the same perturbation schedule).
+//! (Design notes: docs/design.md, "Module notes", `eval/rollout.rs`.)
 
 use crate::agent::milestones::Switch;
 use crate::agent::{Agent, Episode, Observation};
@@ -170,7 +165,11 @@ fn rollouts(
     let factory: EnvFactory = {
         let cfg = cfg.clone();
         Arc::new(move |_| {
-            if images { Env::with_renderer(Arc::clone(&scene), &cfg) } else { Ok(Env::new(Arc::clone(&scene), &cfg)) }
+            if images {
+                Env::with_renderer(Arc::clone(&scene), &cfg.sim, &cfg.render)
+            } else {
+                Ok(Env::new(Arc::clone(&scene), &cfg.sim))
+            }
         })
     };
     let pool = EnvPool::new(e.workers, factory);
@@ -182,7 +181,7 @@ fn rollouts(
             .with_context(|| format!("{}: sim_state of frame {frame}", ds.dir.display()))
     };
 
-    let bar = crate::cli::progress_bar(specs.len() as u64, show_progress, "rollouts");
+    let bar = crate::util::progress_bar(specs.len() as u64, show_progress, "rollouts");
     let mut records: Vec<Option<RolloutRecord>> = vec![None; specs.len()];
     let mut next = 0usize;
     let mut active: Vec<(usize, Active)> = Vec::new();

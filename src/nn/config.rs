@@ -42,6 +42,10 @@ pub enum ObsMode {
     State,
 }
 
+fn proprio_dim() -> usize {
+    15
+}
+
 impl ObsMode {
     pub fn name(self) -> &'static str {
         match self {
@@ -59,6 +63,10 @@ pub struct NnConfig {
     pub image_size: usize,
     /// State vector size (state mode; 15 robot_obs + 24 scene_obs = 39).
     pub state_dim: usize,
+    /// Width of the robot's proprioception (robot_obs, 15), which `lmp.decoder_proprio` feeds the
+    /// skill decoder.
+    #[serde(default = "proprio_dim")]
+    pub proprio_dim: usize,
     /// D: size of the milestone vector g = [g^a ; g^c]; each encoder half has d = D/2.
     pub goal_dim: usize,
     pub perception: PerceptionConfig,
@@ -166,8 +174,9 @@ pub struct DiffusionConfig {
 }
 
 /// The network's target in the diffusion loss (`diffusion.prediction`).
-#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Prediction {
     /// ε (the reference).
     #[default]

@@ -1,27 +1,16 @@
 //! DTAMP: the unified objective over a batch and the agent-facing encode / plan / act API
 //! (reference §1, §3).
 //!
-//! A batch holds B sequences of H frames s_{t+kΔ} (k = 0..H−1) with the skill a_k of each frame.
-//! Transitions are (s_k, a_k, g_{k+1}) for k = 0..H−2; the last frame's skill is unused.
-//! - Critic: BCE on D(s_k, a_k, g^c_{k+1}) = 1 and D(s_k, a_k, g⁻_{k+1}) = 0, with g⁻ the nearest
-//!   critic code of the other sequences (code) or shuffled codes (D4RL code; ≈ the paper's uniform s⁻).
-//!   Gradients reach Perc_c and Enc_c through g^c and the chosen g⁻ (the argmin has none).
-//! - Actor: BC = mean (π(s_k, g^a_{k+1}) − a_k)²; after the warm-up also −λ̃ mean Q / sg(mean |Q|)
-//!   with Q = min_heads D_sg(sg(Perc_c(s_k)), π, sg(g^c_{k+1})), where D_sg is the critic with every
-//!   parameter detached (the code's per-step deepcopy): the Q term trains only the actor side.
-//! - Diffusion: the planner's ε-loss on g_{0:H−1} = [g^a ; g^c], not detached (trains both encoders
-//!   and CNNs), weight α.
-//! - Reconstruction (rgb): MSE(Dec(g_k), unaugmented frame k) over all H frames, weight 50.
-//! - Total = L_actor + L_critic + α L_diff + w_dec L_dec; one backward, one Adam step.
+//! (Design notes: docs/design.md, "Module notes", `nn/dtamp.rs`.)
 
-use crate::nn::actor::Actor;
 use crate::nn::config::{NegativeMode, NnConfig, ObsMode, PlannerConfig};
-use crate::nn::critic::Critic;
-use crate::nn::decoder::ImageDecoder;
+use crate::nn::diffusion::planner::Planner;
 use crate::nn::grads::stop_gradient;
-use crate::nn::mlp::l2_normalize;
-use crate::nn::perception::Obs;
-use crate::nn::planner::Planner;
+use crate::nn::models::actor::Actor;
+use crate::nn::models::critic::Critic;
+use crate::nn::models::decoder::ImageDecoder;
+use crate::nn::models::mlp::l2_normalize;
+use crate::nn::models::perception::Obs;
 use crate::nn::trainer::{LossValues, Trainer, finite_values};
 use anyhow::{Result, bail};
 use burn::prelude::*;

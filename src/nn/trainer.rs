@@ -2,8 +2,8 @@
 //! ε from the config), with optional global gradient-norm clipping and a finiteness check that
 //! names the offending loss term before any weight is touched.
 
-use crate::nn::adam::FusedAdam;
 use crate::nn::grads::{clip_global_norm, take_grads};
+use crate::nn::kernels::adam::FusedAdam;
 use anyhow::{Result, bail};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};

@@ -373,11 +373,11 @@ pub fn collect(
     let factory: EnvFactory = {
         let scene = Arc::clone(&scene);
         let cfg = cfg.clone();
-        Arc::new(move |_| Env::with_renderer(Arc::clone(&scene), &cfg))
+        Arc::new(move |_| Env::with_renderer(Arc::clone(&scene), &cfg.sim, &cfg.render))
     };
     let pool = EnvPool::new(workers, factory);
     let progress = Arc::new(Progress::default());
-    let bar = crate::cli::progress_bar((frames + c.validation_frames) as u64, show_progress, "collect");
+    let bar = crate::util::progress_bar((frames + c.validation_frames) as u64, show_progress, "collect");
     let done_before: usize = existing.iter().filter_map(|&e| episode_len(dir, e).ok()).sum();
     progress.frames.store(done_before, Ordering::Relaxed);
 
@@ -467,7 +467,7 @@ fn finalize(
         start += len;
     }
     // Per-frame scene info from the recorded states, on the pool's environments.
-    let bar = crate::cli::progress_bar(n_episodes as u64, show, "index");
+    let bar = crate::util::progress_bar(n_episodes as u64, show, "index");
     let jobs: Vec<(usize, usize, bool)> = episodes.iter().map(|e| (e.index, e.start, e.validation)).collect();
     let d = dir.to_path_buf();
     let (max_len, min_dist) = (c.pair_max_len, c.pair_min_dist);
@@ -531,7 +531,7 @@ fn finalize(
         scene_id: scene_id(),
         static_size: c.static_size,
         gripper_size: c.gripper_size,
-        sim_state_len: SimState::flat_len(Env::new(Scene::load(16)?, cfg).physics_state_len()),
+        sim_state_len: SimState::flat_len(Env::new(Scene::load(16)?, &cfg.sim).physics_state_len()),
         seed,
         config: cfg.to_toml(),
         pair_max_len: max_len,

@@ -109,7 +109,7 @@ pub fn measure_task(
     seed: u64,
     style: Option<Style>,
 ) -> SkillStat {
-    let mut env = Env::new(Arc::clone(scene), cfg);
+    let mut env = Env::new(Arc::clone(scene), &cfg.sim);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let scale = (cfg.sim.max_rel_pos, cfg.sim.max_rel_orn);
     let (mut successes, mut done, mut steps) = (0, 0, 0usize);

@@ -7,8 +7,7 @@
 //! pauses are rare and short and never exactly still. What a skill does with these motions is in
 //! `skills`.
 //!
-//! Each step hands the actuator two commands: the one executed (with the operator's noise) and the
-//! clean corrective one (without it), so the recorder can label either (`collect.action_label`).
+//! (Design notes: docs/design.md, "Module notes", `play/teleop.rs`.)
 
 use crate::sim::SimError;
 use crate::sim::env::Env;

@@ -7,16 +7,15 @@
 //! maps the target to joint targets for the position-controlled arm, then `substeps` physics steps
 //! run (30 Hz control at 240 Hz physics). Gripper +1 opens, −1 closes.
 //!
-//! Derived quantities (body poses, contacts) are always those of the current state: each control
-//! step ends with `mj_step1`, so `reset_to(state)` reproduces observations and images exactly.
+//! (Design notes: docs/design.md, "Module notes", `sim/env.rs`.)
 
+use super::config::{RenderConfig, SimConfig};
 use super::math::{self, Vec3};
 use super::render::{Camera, Lamps, RenderError, Renderer};
 use super::robot::{IkParams, Kinematics};
 use super::scene::{Block, FINGER_OPEN, HOME_JOINTS, Part, Scene};
 use super::state::{Logic, SimState, StateError};
 use super::tasks::{BlockInfo, CONTACT_TOLERANCE, PartSet, SceneInfo};
-use crate::config::{Config, SimConfig};
 use mujoco_rs::mujoco_c::mjtState;
 use mujoco_rs::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -125,20 +124,20 @@ pub struct Env {
 
 impl Env {
     /// An environment without cameras (physics only).
-    pub fn new(scene: Arc<Scene>, config: &Config) -> Env {
+    pub fn new(scene: Arc<Scene>, config: &SimConfig) -> Env {
         let model = Arc::clone(&scene.model);
         let data = MjData::new(model);
         let physics_len = scene.model.state_size(STATE_SPEC);
-        let control_dt = scene.timestep() * config.sim.substeps as f64;
+        let control_dt = scene.timestep() * config.substeps as f64;
         let mut env = Env {
             kin: Kinematics::from_scene(&scene),
             ik: IkParams {
-                iterations: config.sim.ik_iterations,
-                damping: config.sim.ik_damping,
-                null_gain: config.sim.ik_null_gain,
+                iterations: config.ik_iterations,
+                damping: config.ik_damping,
+                null_gain: config.ik_null_gain,
             },
             scene,
-            cfg: config.sim.clone(),
+            cfg: config.clone(),
             data,
             logic: Logic::default(),
             target_pos: [0.0; 3],
@@ -152,10 +151,10 @@ impl Env {
         env
     }
 
-    /// An environment with both cameras at the sizes in `config.render`. Must be created on the
-    /// thread that renders (the GL context is bound to it).
-    pub fn with_renderer(scene: Arc<Scene>, config: &Config) -> Result<Env, SimError> {
-        let renderer = Renderer::new(&scene, config.render.static_size, config.render.gripper_size)?;
+    /// An environment with both cameras at the sizes in `render`. Must be created on the thread
+    /// that renders (the GL context is bound to it).
+    pub fn with_renderer(scene: Arc<Scene>, config: &SimConfig, render: &RenderConfig) -> Result<Env, SimError> {
+        let renderer = Renderer::new(&scene, render.static_size, render.gripper_size)?;
         let mut env = Env::new(scene, config);
         env.renderer = Some(renderer);
         Ok(env)

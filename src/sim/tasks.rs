@@ -2,13 +2,7 @@
 //! snapshots (`SceneInfo`), with the reference's rules and thresholds (calvin-reference §4; world
 //! units, not scaled).
 //!
-//! Contacts are grouped the way CALVIN's PyBullet code sees them, by (body, table link): a block's
-//! contact set holds `Part`s (plane, robot, a table link, another block). MuJoCo forced one choice
-//! here: PyBullet reports the last step's contact manifold, MuJoCo reports the contacts its collision
-//! detection found for the current state, which with zero geom margin are the penetrating ones
-//! (resting contacts penetrate by ~3·10⁻⁵ m). A geom margin would make MuJoCo report near-contacts,
-//! but in MuJoCo 3.17 it also moves the resting distance out to the margin (`gap` does not prevent
-//! that), so the scene uses no margin and the oracle counts contacts with `dist < CONTACT_TOLERANCE`.
+//! (Design notes: docs/design.md, "Module notes", `sim/tasks.rs`.)
 
 use super::math::{self, Mat3, Vec3};
 use super::scene::{Block, Part, TableLink};

@@ -8,9 +8,9 @@
 //! with the same networks, updates, dataset and seed; what was borrowed is recorded in the run's `run.json` ([`super::record`]).
 
 use super::checkpoint;
-use super::pipeline::NN_CONFIG_FILE;
 use crate::config::Config;
-use crate::eval::report::atomic_write;
+use crate::run::{RunDir, Stage, skills_file};
+use crate::util::atomic_write;
 use anyhow::{Context, Result, bail};
 use std::path::Path;
 
@@ -20,9 +20,14 @@ use std::path::Path;
 pub fn borrow_lmp(src: &Path, run_dir: &Path, cfg: &Config, seed: u64) -> Result<()> {
     check_source(src, cfg, seed)?;
     let steps = cfg.train.lmp_steps as u64;
-    let Some((step, ckpt)) = checkpoint::latest_valid(&src.join("checkpoints/lmp"), |w| eprintln!("warning: {w}"))
+    let Some((step, ckpt)) =
+        checkpoint::latest_valid(&RunDir::new(src).checkpoints(Stage::Lmp), |w| eprintln!("warning: {w}"))
     else {
-        bail!("--lmp-from {}: no valid Play-LMP checkpoint in {}", src.display(), src.join("checkpoints/lmp").display())
+        bail!(
+            "--lmp-from {}: no valid Play-LMP checkpoint in {}",
+            src.display(),
+            RunDir::new(src).checkpoints(Stage::Lmp).display()
+        )
     };
     if step != steps {
         bail!(
@@ -31,34 +36,35 @@ pub fn borrow_lmp(src: &Path, run_dir: &Path, cfg: &Config, seed: u64) -> Result
             src.display()
         );
     }
-    let dest = run_dir.join("checkpoints/lmp").join(ckpt.file_name().expect("a checkpoint folder has a name"));
+    let dest =
+        RunDir::new(run_dir).checkpoints(Stage::Lmp).join(ckpt.file_name().expect("a checkpoint folder has a name"));
     copy_dir_atomic(&ckpt, &dest)?;
 
     let data_dir = Path::new(&cfg.train.dataset);
     let src_name = src.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let skills = data_dir.join(format!("skills-{src_name}.bin"));
+    let skills = skills_file(data_dir, &src_name);
     if skills.exists() {
-        let to = data_dir.join(format!("skills-{}.bin", cfg.train.run));
+        let to = skills_file(data_dir, &cfg.train.run);
         let bytes = std::fs::read(&skills).with_context(|| format!("reading {}", skills.display()))?;
         atomic_write(&to, &bytes)?;
     } else {
         eprintln!("note: {} is missing: the skills are labelled again from the borrowed LMP", skills.display());
     }
 
-    let metrics = src.join("metrics.jsonl");
+    let metrics = RunDir::new(src).metrics();
     let text = std::fs::read_to_string(&metrics).with_context(|| format!("reading {}", metrics.display()))?;
     let rows: String = text.lines().filter(|l| l.contains("\"stage\":\"lmp\"")).flat_map(|l| [l, "\n"]).collect();
-    atomic_write(&run_dir.join("metrics.jsonl"), rows.as_bytes())?;
+    atomic_write(&RunDir::new(run_dir).metrics(), rows.as_bytes())?;
     println!("borrowed the Play-LMP stage of {} (update {step})", src.display());
     Ok(())
 }
 
 /// Refuses a source whose LMP stage was trained differently from the one this run would train.
 fn check_source(src: &Path, cfg: &Config, seed: u64) -> Result<()> {
-    let src_cfg_path = src.join("config.toml");
+    let src_cfg_path = RunDir::new(src).config();
     let src_cfg = Config::load(&src_cfg_path).with_context(|| format!("--lmp-from {}", src.display()))?;
     let ours = super::pipeline::nn_config_text(cfg)?;
-    let nn_path = src.join(NN_CONFIG_FILE);
+    let nn_path = RunDir::new(src).nn_config();
     let theirs =
         std::fs::read_to_string(&nn_path).with_context(|| format!("--lmp-from: reading {}", nn_path.display()))?;
     let differing = differing_tables(&ours, &theirs).with_context(|| format!("--lmp-from: {}", nn_path.display()))?;
@@ -81,14 +87,13 @@ fn check_source(src: &Path, cfg: &Config, seed: u64) -> Result<()> {
         }
     }
     match super::record::recorded_seed(src)? {
-        Some(theirs) if theirs != seed => bail!(
-            "--lmp-from {}: seed = {theirs} there, --seed {seed} here",
-            src.join(super::record::RUN_RECORD_FILE).display()
-        ),
+        Some(theirs) if theirs != seed => {
+            bail!("--lmp-from {}: seed = {theirs} there, --seed {seed} here", RunDir::new(src).record().display())
+        }
         Some(_) => {}
         None => eprintln!(
             "warning: {} is missing (a run from before run records): its seed cannot be checked, --seed {seed} is trusted",
-            src.join(super::record::RUN_RECORD_FILE).display()
+            RunDir::new(src).record().display()
         ),
     }
     Ok(())

@@ -3,12 +3,12 @@
 //! planner-only training stage (`train.planner_steps`) and by `dtamp probe-planner`.
 
 use crate::agent::to_vec;
+use crate::data::batch::obs_tensor;
 use crate::data::sampler::Sampler;
 use crate::nn::config::NnConfig;
+use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::Dtamp;
-use crate::nn::planner::Planner;
 use crate::nn::trainer::Trainer;
-use crate::train::pipeline::obs_tensor;
 use anyhow::{Result, bail};
 use burn::prelude::*;
 use rand::Rng;

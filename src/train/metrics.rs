@@ -3,7 +3,7 @@
 //! Every training row carries the stage's training time so far ([`TIME_KEY`]), which a resumed
 //! stage continues from ([`MetricsLog::continue_stage`]).
 
-use crate::eval::report::atomic_write;
+use crate::util::atomic_write;
 use crate::viz::plot::{Chart, Series, save_chart};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;

@@ -7,5 +7,4 @@ pub mod metrics;
 pub mod pipeline;
 pub mod probe;
 pub mod record;
-pub mod run;
 pub mod timing;

@@ -1,31 +1,28 @@
-//! `calvin-train`: play data (collected if missing) → Play-LMP pretraining → skill labelling →
-//! DTAMP unified training → evaluation, with checkpoints, `--resume`, metrics and loss curves.
+//! `calvin-train`'s training: play data (collected if missing) → Play-LMP pretraining → skill
+//! labelling → DTAMP unified training → planner-only updates, with checkpoints, `--resume`, metrics
+//! and loss curves (the command layer then evaluates the run).
 //! `train.method` picks the stages: DTAMP−LMP and GCBC skip Play-LMP and train on raw actions
 //! (GCBC with the behaviour-cloning loss only), Play-LMP stops after its pretraining, the
 //! −Recon / −GCIL ablations change the DTAMP objective ([`Method::networks`]).
 //!
-//! Each stage checkpoints every `train.checkpoint_every` updates (model, optimiser, step; the
-//! sampler's whole state is its batch counter = the step). The model's random draws at update k come
-//! from a generator seeded with (seed, stage, k), so a resumed stage sees exactly the batches and
-//! draws of an uninterrupted one.
+//! (Design notes: docs/design.md, "Module notes", `train/pipeline.rs`.)
 
 use super::checkpoint;
 use super::metrics::{MetricsLog, StagePast, TIME_KEY, plot_losses};
 use super::timing::{Part, Timing};
 use crate::config::{Config, Method};
 use crate::data::augment::AugmentConfig;
-use crate::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
-use crate::data::store::{Dataset, META_FILE, read_episode};
+use crate::data::batch::{dtamp_tensors, lmp_tensors, obs_tensor, open_play_data, sampler_config};
+use crate::data::sampler::{ActionSource, PlayData, Prefetcher, Sampler, SamplerConfig, SkillTable};
+use crate::data::store::META_FILE;
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::device::with_cpu_threads;
-use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
-use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
-use crate::nn::perception::Obs;
-use crate::nn::planner::Planner;
+use crate::nn::diffusion::planner::Planner;
+use crate::nn::dtamp::{Dtamp, dtamp_trainer};
+use crate::nn::models::lmp::{Lmp, lmp_trainer};
 use crate::nn::trainer::{LossValues, Trainer};
-use crate::sim::env::ROBOT_OBS_DIM;
+use crate::run::{RunDir, Stage, skills_file};
 use crate::train::codes::{Codes, planner_update};
-use crate::train::run::PLANNER_STAGE;
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::prelude::*;
@@ -52,9 +49,11 @@ pub struct TrainOpts {
 }
 
 /// What a finished run reports.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct TrainSummary {
     pub run_dir: PathBuf,
+    /// The dataset it trained on (collected when it was missing).
+    pub data_dir: PathBuf,
     /// First and last logged total loss of the Play-LMP stage (`None` when the method skips it), over
     /// every segment of a resumed run.
     pub lmp_first_last: Option<(f64, f64)>,
@@ -62,11 +61,10 @@ pub struct TrainSummary {
     pub dtamp_first_last: Option<(f64, f64)>,
     /// First and last logged diffusion loss of the planner-only stage (`None` when it did not run).
     pub planner_first_last: Option<(f64, f64)>,
-    /// Data, LMP, labelling, DTAMP, planner-only, evaluation, over every segment (`timing.json`).
-    pub seconds: [f64; 6],
     pub wait_fraction: f64,
-    /// The evaluation's one-line summary, when it ran.
-    pub eval: Option<String>,
+    /// Seconds per part over every segment (`timing.json`); the evaluation is added by whoever
+    /// runs it.
+    pub timing: Timing,
 }
 
 /// The networks' configuration named by `train.nn`: an embedded one or a TOML file.
@@ -88,102 +86,11 @@ pub fn nn_config_text(cfg: &Config) -> Result<String> {
     })
 }
 
-/// The run file holding its network configuration.
-pub const NN_CONFIG_FILE: &str = "nn.toml";
-
 fn step_rng(seed: u64, stage: u64, step: usize) -> ChaCha8Rng {
     let mut r = ChaCha8Rng::seed_from_u64(seed ^ (stage << 56));
     r.set_stream(step as u64);
     r
 }
-
-/// The frames of the dataset's training episodes (`validation = false`) or validation episodes.
-pub fn play_data(data_dir: &Path, ds: &Dataset, validation: bool) -> Result<PlayData> {
-    let mut eps = Vec::new();
-    for e in ds.meta.episodes.iter().filter(|e| e.validation == validation) {
-        eps.push(read_episode(data_dir, e.index)?);
-    }
-    Ok(PlayData::from_episodes(&eps))
-}
-
-/// The training episodes of the finished dataset in `data_dir`, checked against the networks'
-/// image size (`nn_name` names their config in the error).
-pub fn open_play_data(data_dir: &Path, nn: &NnConfig, nn_name: &str) -> Result<(Dataset, PlayData)> {
-    let ds = Dataset::open(data_dir)?;
-    if nn.obs == ObsMode::Rgb && ds.meta.static_size as usize != nn.image_size {
-        bail!(
-            "{}: images are {} px but the networks expect image_size = {} ({nn_name}); collect with collect.static_size = {}",
-            data_dir.display(),
-            ds.meta.static_size,
-            nn.image_size,
-            nn.image_size
-        );
-    }
-    let data = play_data(data_dir, &ds, false)?;
-    Ok((ds, data))
-}
-
-/// A sampler's Play-LMP batch as the networks' input tensors.
-pub fn lmp_tensors(b: crate::data::sampler::LmpBatch, nn: &NnConfig, dev: &Device) -> LmpBatch {
-    LmpBatch {
-        obs: obs_tensor(b.obs, b.b, b.t, nn, dev),
-        actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.t, 7]), dev),
-        goal: obs_tensor(b.goal, b.b, 1, nn, dev),
-        proprio: nn
-            .skill_decoder_proprio()
-            .then(|| Tensor::from_data(TensorData::new(b.proprio, [b.b, b.t, ROBOT_OBS_DIM]), dev)),
-    }
-}
-
-/// A sampler's DTAMP batch as the networks' input tensors (Δ scaled by Δ_max for the U-Net).
-pub fn dtamp_tensors(b: crate::data::sampler::DtampBatch, nn: &NnConfig, dev: &Device) -> DtampBatch {
-    let delta_max = nn.diffusion.delta_max as f32;
-    DtampBatch {
-        obs: obs_tensor(b.obs, b.b, b.h, nn, dev),
-        target: (nn.obs == ObsMode::Rgb)
-            .then(|| Tensor::from_data(TensorData::new(b.target, [b.b, b.h, 3, nn.image_size, nn.image_size]), dev)),
-        actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.h, b.action_dim]), dev),
-        delta: Some(Tensor::from_data(
-            TensorData::new(b.delta.iter().map(|&d| d as f32 / delta_max).collect::<Vec<f32>>(), [b.b]),
-            dev,
-        )),
-    }
-}
-
-/// Observation vectors of B × T frames as the networks' input tensor.
-pub fn obs_tensor(v: Vec<f32>, b: usize, t: usize, nn: &NnConfig, device: &Device) -> Obs {
-    match nn.obs {
-        ObsMode::Rgb => {
-            let s = nn.image_size;
-            Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, t, 3, s, s]), device))
-        }
-        ObsMode::State => Obs::State(Tensor::from_data(TensorData::new(v, [b, t, STATE_DIM]), device)),
-    }
-}
-
-/// The sampler settings for the networks' configuration.
-pub fn sampler_config(nn: &NnConfig, batch: usize) -> SamplerConfig {
-    SamplerConfig {
-        batch,
-        horizon: nn.diffusion.horizon,
-        // Δ is the length of the skill that reaches the next milestone, so it cannot exceed the
-        // LMP window (reference: Δ ∈ [8, 16] = the skill lengths).
-        min_interval: 8.min(nn.diffusion.delta_max.min(nn.lmp.window)),
-        max_interval: nn.diffusion.delta_max.min(nn.lmp.window),
-        lmp_min_len: 8.min(nn.lmp.window),
-        lmp_max_len: nn.lmp.window,
-        augment: if nn.obs == ObsMode::Rgb {
-            AugmentConfig::reference(nn.image_size as u32)
-        } else {
-            AugmentConfig::NONE
-        },
-        per_sample: false,
-        rgb: nn.obs == ObsMode::Rgb,
-    }
-}
-
-/// The run file holding the state normaliser (min–max of the training frames).
-pub const STATE_NORMALIZER_FILE: &str = "state_normalizer.json";
 
 /// Runs the whole pipeline, its networks on `train.torch_threads` libtorch threads.
 pub fn calvin_train(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
@@ -205,7 +112,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     // A borrowed LMP stage is checked and taken first (before the data loads), when the run has none of
     // its own yet (a resumed run may have it).
     let borrowed = match &opts.lmp_from {
-        Some(src) if checkpoint::latest_valid(&run_dir.join("checkpoints/lmp"), |_| {}).is_none() => {
+        Some(src) if checkpoint::latest_valid(&RunDir::new(&run_dir).checkpoints(Stage::Lmp), |_| {}).is_none() => {
             if !method.uses_lmp() {
                 bail!("--lmp-from: method {} trains no Play-LMP stage", method.name());
             }
@@ -249,12 +156,13 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     }
     let data = Arc::new(data);
     timing.add(Part::Data, t0.elapsed().as_secs_f64())?;
-    std::fs::write(run_dir.join("config.toml"), cfg.to_toml())?;
-    std::fs::write(run_dir.join(NN_CONFIG_FILE), nn_config_text(cfg)?)?;
+    let files = RunDir::new(&run_dir);
+    std::fs::write(files.config(), cfg.to_toml())?;
+    std::fs::write(files.nn_config(), nn_config_text(cfg)?)?;
     // The state normaliser of the training frames (state mode's input scaling, needed to act).
-    std::fs::write(run_dir.join(STATE_NORMALIZER_FILE), serde_json::to_string(&data.state_normalizer())?)?;
+    std::fs::write(files.state_normalizer(), serde_json::to_string(&data.state_normalizer())?)?;
     super::record::write(&run_dir, opts.seed, cfg, opts.lmp_from.as_deref())?;
-    let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
+    let mut metrics = MetricsLog::open(&files.metrics())?;
 
     // 2. Play-LMP pretraining (a borrowed, finished stage is loaded as a resumed one).
     let resume_lmp = opts.resume || borrowed;
@@ -272,7 +180,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let t2 = Instant::now();
     let source = match &lmp {
         Some((lmp, _)) if method.trains_dtamp() => {
-            let skills_path = data_dir.join(format!("skills-{}.bin", t.run));
+            let skills_path = skills_file(&data_dir, &t.run);
             let skills = match load_skills(&skills_path, data.frames()) {
                 Some(s) if resume_lmp => s,
                 _ => {
@@ -311,68 +219,23 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         }
         _ => None,
     };
-    plot_losses(&run_dir.join("metrics.jsonl"), &run_dir)?;
+    plot_losses(&files.metrics(), &run_dir)?;
 
-    // 6. Evaluation of the finished run.
-    let t4 = Instant::now();
-    let eval = if t.evaluate {
-        let eo = crate::eval::EvalOpts {
-            dataset: Some(data_dir.clone()),
-            // Always `<run>/eval`, also for a run trained with random actions (whose own evaluation
-            // would otherwise be named `eval-p<prob>`): `compare`, `--seeds` and the summary find it there.
-            out: Some(run_dir.join("eval")),
-            show_progress: opts.show_progress,
-            ..crate::eval::EvalOpts::new(run_dir.clone(), opts.seed, opts.device.clone())
-        };
-        match crate::eval::evaluate(&eo) {
-            Ok(r) => Some(crate::eval::summary_line(&r)),
-            Err(e) => {
-                eprintln!("warning: the evaluation of {} failed (the trained run is kept): {e:#}", run_dir.display());
-                None
-            }
-        }
-    } else {
-        None
-    };
-    timing.add(Part::Eval, t4.elapsed().as_secs_f64())?;
     Ok(TrainSummary {
         run_dir,
+        data_dir,
         lmp_first_last: lmp_fl,
         dtamp_first_last: dtamp_fl,
         planner_first_last: planner_fl,
-        seconds: timing.seconds(),
         wait_fraction: timing.wait_fraction,
-        eval,
+        timing,
     })
-}
-
-/// `--seeds n`: the pipeline for seeds `opts.seed` … `opts.seed + n − 1`, each into
-/// `<run>-s<seed>` (one dataset for all), then one comparison of their evaluations (mean ± std
-/// over seeds) in `<out>/<run>-seeds/`. Returns the runs and the comparison folder (`None` when
-/// no run was evaluated).
-pub fn calvin_train_seeds(cfg: &Config, opts: &TrainOpts, n: usize) -> Result<(Vec<TrainSummary>, Option<PathBuf>)> {
-    let mut runs = Vec::with_capacity(n);
-    for k in 0..n as u64 {
-        let seed = opts.seed + k;
-        let mut c = cfg.clone();
-        c.train.run = format!("{}-s{seed}", cfg.train.run);
-        println!("seed {seed} ({} of {n}): run {}", k + 1, c.train.run);
-        runs.push(calvin_train(&c, &TrainOpts { seed, ..opts.clone() })?);
-    }
-    let evaluated: Vec<PathBuf> = runs.iter().filter(|r| r.eval.is_some()).map(|r| r.run_dir.clone()).collect();
-    if evaluated.is_empty() {
-        return Ok((runs, None));
-    }
-    let out = opts.out.join(format!("{}-seeds", cfg.train.run));
-    let methods = crate::eval::compare::compare(&evaluated)?;
-    crate::eval::compare::write(&methods, &out)?;
-    Ok((runs, Some(out)))
 }
 
 /// A fresh (non-`--resume`) run must not start over in a folder that holds checkpoints: its first
 /// update would overwrite that run's config and metrics and discard its planner checkpoints.
 fn refuse_trained_run(run_dir: &Path) -> Result<()> {
-    let stages = run_dir.join("checkpoints");
+    let stages = RunDir::new(run_dir).checkpoints_root();
     let Ok(entries) = std::fs::read_dir(&stages) else { return Ok(()) };
     let mut trained: Vec<String> = entries
         .flatten()
@@ -412,7 +275,7 @@ fn train_lmp(
 ) -> Result<(Lmp, StageEnd)> {
     let steps = cfg.train.lmp_steps;
     let dev = opts.device.clone().autodiff();
-    let ckpt_dir = run_dir.join("checkpoints/lmp");
+    let ckpt_dir = RunDir::new(run_dir).checkpoints(Stage::Lmp);
     crate::nn::device::manual_seed(opts.seed ^ 0x1);
     let mut trainer = lmp_trainer(Lmp::new(nn, &dev), nn.dtamp.adam_eps);
     let mut start = 0;
@@ -472,7 +335,7 @@ pub fn label_skills(
     let dev = opts.device.clone();
     let batch = batch.max(1);
     let n = data.frames();
-    let bar = crate::cli::progress_bar((n + windows.len()) as u64, opts.show_progress, "label");
+    let bar = crate::util::progress_bar((n + windows.len()) as u64, opts.show_progress, "label");
     // 1. e(o_f) for every frame f.
     let mut embedded: Vec<f32> = Vec::new();
     let mut dim = 0;
@@ -549,7 +412,7 @@ fn train_dtamp(
 ) -> Result<(Dtamp, StageEnd, Option<f64>)> {
     let steps = opts.steps.unwrap_or(cfg.train.dtamp_steps);
     let dev = opts.device.clone().autodiff();
-    let ckpt_dir = run_dir.join("checkpoints/dtamp");
+    let ckpt_dir = RunDir::new(run_dir).checkpoints(Stage::Dtamp);
     crate::nn::device::manual_seed(opts.seed ^ 0x2);
     let mut trainer = dtamp_trainer(Dtamp::new(nn, &dev));
     let mut start = 0;
@@ -563,7 +426,7 @@ fn train_dtamp(
     }
     if start < steps {
         // A planner-only stage trained before these updates belongs to other encoders.
-        let stale = run_dir.join("checkpoints").join(PLANNER_STAGE);
+        let stale = RunDir::new(run_dir).checkpoints(Stage::Planner);
         if stale.exists() {
             std::fs::remove_dir_all(&stale).with_context(|| format!("removing {}", stale.display()))?;
         }
@@ -605,7 +468,7 @@ fn train_planner(
 ) -> Result<StageEnd> {
     let t = &cfg.train;
     let dev = opts.device.clone().autodiff();
-    let ckpt_dir = run_dir.join("checkpoints").join(PLANNER_STAGE);
+    let ckpt_dir = RunDir::new(run_dir).checkpoints(Stage::Planner);
     let sc = SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(nn, t.planner_batch) };
     let mut sampler = Sampler::new(Arc::clone(data), sc, opts.seed ^ 0x23)?;
     let encoders = dtamp.valid();
@@ -666,7 +529,7 @@ impl StageLog {
     /// are dropped from the metrics, since it logs them again.
     fn new(name: &'static str, steps: usize, start: usize, show: bool, metrics: &mut MetricsLog) -> Result<StageLog> {
         let StagePast { first, last, seconds } = metrics.continue_stage(name, start as u64)?;
-        let bar = crate::cli::progress_bar(steps as u64, show, name);
+        let bar = crate::util::progress_bar(steps as u64, show, name);
         bar.set_position(start as u64);
         Ok(StageLog {
             name,

@@ -2,28 +2,21 @@
 //! get with more training? The encoders are frozen: every frame is encoded once into its milestone
 //! code g(s) = [g^a ; g^c], so the planner alone can be measured and trained quickly.
 //!
-//! On held-out sequences g_0 … g_{H−1} (the validation episodes, spacing Δ as in training) it reports
-//! the diffusion loss, the squared distance ‖ĝ_k − g_k‖² of each planned interior milestone ĝ_k to
-//! the true one (and to the nearest true milestone of its sequence), the fraction within the
-//! evaluation's threshold δ, the same distances for the renormalised straight line between g_0 and
-//! g_{H−1}, and the true spacing ‖g_{k+1} − g_k‖² (the scale δ is measured against). Then it trains a
-//! copy of the planner (or a fresh one) for `--steps` updates at `--lr` on the training episodes'
-//! codes and reports the same numbers again.
+//! (Design notes: docs/design.md, "Module notes", `train/probe.rs`.)
 
 use crate::agent::to_vec;
-use crate::cli::progress_bar;
 use crate::data::augment::AugmentConfig;
+use crate::data::batch::{play_data, sampler_config};
 use crate::data::sampler::Sampler;
 use crate::data::store::Dataset;
-use crate::eval::planner_config;
-use crate::eval::report::atomic_write;
 use crate::nn::config::{NnConfig, PlannerConfig, Prediction};
+use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::normalize_halves;
-use crate::nn::planner::Planner;
 use crate::nn::trainer::Trainer;
+use crate::run::{load_dtamp, run_config, run_networks};
 use crate::train::codes::{Codes, delta_tensor, planner_update};
-use crate::train::pipeline::{play_data, sampler_config};
-use crate::train::run::{load_dtamp, run_config, run_networks};
+use crate::util::atomic_write;
+use crate::util::progress_bar;
 use crate::viz::plot::{Chart, Series, save_chart};
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
@@ -212,7 +205,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         .map(|(i, k)| sq_dist(&set.host[(i * h + k) * d..][..d], &set.host[(i * h + k + 1) * d..][..d]))
         .sum::<f64>()
         / (o.sequences * (h - 1)) as f64;
-    let plan_opts = planner_config(&nn.planner, &cfg.eval);
+    let plan_opts = cfg.eval.planner(&nn.planner);
     let delta = cfg.eval.delta;
     let straight = straight_line(&set, &nn, delta)?;
     let fresh = o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some() || o.prediction.is_some();

@@ -3,11 +3,9 @@
 //! other batches), and `--lmp-from` checks the source run's seed.
 
 use crate::config::Config;
-use crate::eval::report::atomic_write;
+use crate::util::atomic_write;
 use anyhow::{Context, Result, bail};
 use std::path::Path;
-
-pub const RUN_RECORD_FILE: &str = "run.json";
 
 /// The seed recorded in `run_dir/run.json`; `None` for a run from before run records.
 pub fn recorded_seed(run_dir: &Path) -> Result<Option<u64>> {
@@ -15,7 +13,7 @@ pub fn recorded_seed(run_dir: &Path) -> Result<Option<u64>> {
 }
 
 fn read(run_dir: &Path) -> Result<Option<serde_json::Value>> {
-    let path = run_dir.join(RUN_RECORD_FILE);
+    let path = crate::run::RunDir::new(run_dir).record();
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
     Ok(Some(serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?))
 }
@@ -25,7 +23,7 @@ pub fn check_resume_seed(run_dir: &Path, seed: u64) -> Result<()> {
     match recorded_seed(run_dir)? {
         Some(theirs) if theirs != seed => bail!(
             "{}: the run was trained with seed {theirs}; resume it with --seed {theirs}, not --seed {seed}",
-            run_dir.join(RUN_RECORD_FILE).display()
+            crate::run::RunDir::new(run_dir).record().display()
         ),
         _ => Ok(()),
     }
@@ -41,5 +39,5 @@ pub fn write(run_dir: &Path, seed: u64, cfg: &Config, lmp_from: Option<&Path>) -
         "dataset": cfg.train.dataset,
         "lmp_from": lmp_from.map(|p| p.display().to_string()).or(previous),
     });
-    atomic_write(&run_dir.join(RUN_RECORD_FILE), serde_json::to_string_pretty(&record)?.as_bytes())
+    atomic_write(&crate::run::RunDir::new(run_dir).record(), serde_json::to_string_pretty(&record)?.as_bytes())
 }

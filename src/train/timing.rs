@@ -5,11 +5,9 @@
 //! across segments ([`super::metrics::TIME_KEY`]); the other parts (loading or collecting the data,
 //! skill labelling, evaluation) add this segment's seconds to what the file held when it began.
 
-use crate::eval::report::atomic_write;
+use crate::util::atomic_write;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
-
-pub const TIMING_FILE: &str = "timing.json";
 
 /// The parts of a run, in pipeline order (the discriminant indexes [`Timing::seconds`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,7 +21,7 @@ pub enum Part {
 }
 
 impl Part {
-    const ALL: [Part; 6] = [Part::Data, Part::Lmp, Part::Labels, Part::Dtamp, Part::Planner, Part::Eval];
+    pub const ALL: [Part; 6] = [Part::Data, Part::Lmp, Part::Labels, Part::Dtamp, Part::Planner, Part::Eval];
 
     fn key(self) -> &'static str {
         match self {
@@ -41,6 +39,7 @@ const WAIT_KEY: &str = "dtamp_wait_fraction";
 const SEGMENTS_KEY: &str = "segments";
 
 /// The run's timing record, open for this segment.
+#[derive(Debug)]
 pub struct Timing {
     path: PathBuf,
     /// Seconds per [`Part`] (pipeline order) over the segments so far.
@@ -54,7 +53,7 @@ impl Timing {
     /// Starts a segment: a resumed run continues the totals of its `timing.json` (when readable; a
     /// damaged one is reported and restarted), a fresh run starts from zero.
     pub fn open(run_dir: &Path, resume: bool) -> Timing {
-        let path = run_dir.join(TIMING_FILE);
+        let path = crate::run::RunDir::new(run_dir).timing();
         let mut t = Timing { path, seconds: [0.0; 6], wait_fraction: 0.0, segments: 1 };
         if !resume || !t.path.exists() {
             return t;
@@ -90,8 +89,9 @@ impl Timing {
     }
 
     /// Seconds per part, in pipeline order (data, LMP, labels, DTAMP, planner, evaluation).
-    pub fn seconds(&self) -> [f64; 6] {
-        self.seconds
+    /// Seconds of `part` over every segment so far.
+    pub fn seconds(&self, part: Part) -> f64 {
+        self.seconds[part as usize]
     }
 
     fn write(&self) -> Result<()> {
@@ -124,15 +124,17 @@ mod tests {
         t.add(Part::Data, 3.0).unwrap();
         t.set(Part::Dtamp, 150.0).unwrap();
         t.add(Part::Labels, 0.5).unwrap();
-        assert_eq!(t.seconds(), [5.0, 0.0, 0.5, 150.0, 0.0, 7.0]);
+        assert_eq!(Part::ALL.map(|p| t.seconds(p)), [5.0, 0.0, 0.5, 150.0, 0.0, 7.0]);
         let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join(TIMING_FILE)).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(crate::run::RunDir::new(&dir).timing()).unwrap()).unwrap();
         assert_eq!((v["data_s"].as_f64(), v["segments"].as_u64()), (Some(5.0), Some(2)));
         assert_eq!(v[WAIT_KEY].as_f64(), Some(0.25), "kept from the segment that trained DTAMP");
         // A fresh run, or a damaged record, starts from zero.
-        assert_eq!(Timing::open(&dir, false).seconds(), [0.0; 6]);
-        std::fs::write(dir.join(TIMING_FILE), "{ cut").unwrap();
-        assert_eq!(Timing::open(&dir, true).seconds(), [0.0; 6]);
+        let fresh = Timing::open(&dir, false);
+        assert_eq!(Part::ALL.map(|p| fresh.seconds(p)), [0.0; 6]);
+        std::fs::write(crate::run::RunDir::new(&dir).timing(), "{ cut").unwrap();
+        let damaged = Timing::open(&dir, true);
+        assert_eq!(Part::ALL.map(|p| damaged.seconds(p)), [0.0; 6]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

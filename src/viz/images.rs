@@ -1,7 +1,6 @@
-//! Image tiles: network images (CHW in [−1, 1]) to RGB bytes, grids of equally sized tiles, atomic
-//! PNG writes. Used by the reconstruction grid, the milestone strips and the rollout GIFs.
+//! Image tiles: network images (CHW in [−1, 1]) to RGB bytes and grids of equally sized tiles. Used by the reconstruction grid, the milestone strips and the rollout GIFs.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::path::Path;
 
 /// A CHW image in [−1, 1] (the networks' layout) as H × W × 3 bytes.
@@ -66,14 +65,6 @@ impl Grid {
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        save_png(&self.image, path)
+        crate::util::save_png(&self.image, path)
     }
-}
-
-/// Writes a PNG through a temporary sibling and a rename.
-pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<()> {
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
 }

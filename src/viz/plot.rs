@@ -2,7 +2,7 @@
 //! triangle meshes, which a small CPU rasteriser here paints into an RGBA image (no GPU, no window,
 //! no system libraries). Used for loss curves and evaluation charts.
 
-use anyhow::{Context as _, Result};
+use anyhow::Result;
 use egui::epaint::{ClippedPrimitive, Color32, ImageData, Primitive, TextureId};
 use egui_plot::{Bar, BarChart, GridInput, GridMark, Legend, Line, Plot, PlotPoints, uniform_grid_spacer};
 use std::collections::HashMap;
@@ -28,11 +28,7 @@ pub enum Chart<'a> {
 
 /// Renders a chart to a PNG file (written atomically).
 pub fn save_chart(path: &Path, title: &str, x_label: &str, y_label: &str, chart: Chart, size: [u32; 2]) -> Result<()> {
-    let img = render_chart(title, x_label, y_label, chart, size);
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    crate::util::save_png(&render_chart(title, x_label, y_label, chart, size), path)
 }
 
 const PALETTE: [Color32; 10] = [

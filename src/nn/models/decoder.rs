@@ -3,7 +3,7 @@
 //! Trained by MSE against the unaugmented frames; used to visualise milestones.
 
 use crate::nn::config::NnConfig;
-use crate::nn::native_conv::{self, Activation};
+use crate::nn::kernels::native_conv::{self, Activation};
 use burn::nn::conv::{ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;

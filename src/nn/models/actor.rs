@@ -3,9 +3,9 @@
 //! is an LMP skill z; in the state variant it can be a raw action.
 
 use crate::nn::config::NnConfig;
-use crate::nn::encoder::GoalEncoder;
-use crate::nn::mlp::Mlp;
-use crate::nn::perception::{Obs, Perception};
+use crate::nn::models::encoder::GoalEncoder;
+use crate::nn::models::mlp::Mlp;
+use crate::nn::models::perception::{Obs, Perception};
 use burn::prelude::*;
 use burn::tensor::activation::tanh;
 

@@ -1,23 +1,106 @@
-//! A finished (or interrupted) training run on disk, `runs/<name>/`: its configuration copy, the
-//! latest valid LMP and DTAMP checkpoints and the state normaliser, loaded for inference (with the
-//! changes of the run's `train.method`).
+//! A training run on disk, `runs/<name>/`: [`RunDir`] names every file in it, and a finished (or
+//! interrupted) run's configuration, latest valid checkpoints and state normaliser load here for
+//! inference (with the changes of the run's `train.method`).
 
 use crate::agent::dtamp::DtampPolicy;
 use crate::agent::play_lmp::LmpPolicy;
 use crate::config::Config;
+use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::NnConfig;
 use crate::nn::dtamp::Dtamp;
-use crate::nn::lmp::Lmp;
-use crate::nn::perception::MinMaxNormalizer;
+use crate::nn::models::lmp::Lmp;
 use crate::train::checkpoint;
-use crate::train::pipeline::{NN_CONFIG_FILE, STATE_NORMALIZER_FILE, nn_config};
+use crate::train::pipeline::nn_config;
 use anyhow::{Context, Result, anyhow, bail};
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
 
+/// A training stage with checkpoints of its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Lmp,
+    Dtamp,
+    /// The planner-only updates on frozen codes (`train.planner_steps`).
+    Planner,
+}
+
+impl Stage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Lmp => "lmp",
+            Stage::Dtamp => "dtamp",
+            Stage::Planner => "planner",
+        }
+    }
+}
+
+/// The folder of a run and every file name in it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir(PathBuf);
+
+impl RunDir {
+    pub fn new(path: impl Into<PathBuf>) -> RunDir {
+        RunDir(path.into())
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// The application configuration the run was trained with.
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.toml")
+    }
+
+    /// The run's copy of its network configuration.
+    pub fn nn_config(&self) -> PathBuf {
+        self.0.join("nn.toml")
+    }
+
+    /// The state normaliser (min–max of the training frames).
+    pub fn state_normalizer(&self) -> PathBuf {
+        self.0.join("state_normalizer.json")
+    }
+
+    /// Seed, method, dataset and borrowed stage (`train::record`).
+    pub fn record(&self) -> PathBuf {
+        self.0.join("run.json")
+    }
+
+    pub fn metrics(&self) -> PathBuf {
+        self.0.join("metrics.jsonl")
+    }
+
+    pub fn timing(&self) -> PathBuf {
+        self.0.join("timing.json")
+    }
+
+    pub fn checkpoints_root(&self) -> PathBuf {
+        self.0.join("checkpoints")
+    }
+
+    pub fn checkpoints(&self, stage: Stage) -> PathBuf {
+        self.checkpoints_root().join(stage.name())
+    }
+
+    /// The run's own evaluation report folder.
+    pub fn eval(&self) -> PathBuf {
+        self.0.join("eval")
+    }
+
+    pub fn reconstructions(&self) -> PathBuf {
+        self.0.join("reconstructions.png")
+    }
+}
+
+/// Where a run's skill labels are kept: beside the dataset, named by the run.
+pub fn skills_file(data_dir: &Path, run_name: &str) -> PathBuf {
+    data_dir.join(format!("skills-{run_name}.bin"))
+}
+
 /// The run's configuration (`config.toml`, written when training starts).
 pub fn run_config(run: &Path) -> Result<Config> {
-    let path = run.join("config.toml");
+    let path = RunDir::new(run).config();
     if !path.exists() {
         bail!("{}: not a training run (no config.toml; train one with `dtamp calvin-train`)", run.display());
     }
@@ -25,20 +108,24 @@ pub fn run_config(run: &Path) -> Result<Config> {
 }
 
 /// The newest checkpoint of a stage that verifies, or an error naming the folder.
-pub fn latest_checkpoint(run: &Path, stage: &str) -> Result<(u64, PathBuf)> {
-    let dir = run.join("checkpoints").join(stage);
+pub fn latest_checkpoint(run: &Path, stage: Stage) -> Result<(u64, PathBuf)> {
+    let dir = RunDir::new(run).checkpoints(stage);
     checkpoint::latest_valid(&dir, |w| eprintln!("warning: {w}")).ok_or_else(|| {
-        anyhow!("{}: no valid {stage} checkpoint (train the run first with `dtamp calvin-train`)", dir.display())
+        anyhow!(
+            "{}: no valid {} checkpoint (train the run first with `dtamp calvin-train`)",
+            dir.display(),
+            stage.name()
+        )
     })
 }
 
 /// The networks a run trained: its network configuration (the run's `nn.toml`, or `train.nn` for
 /// runs without a copy) with its method's changes, and its state normaliser.
 pub fn run_networks(run: &Path, cfg: &Config) -> Result<(NnConfig, MinMaxNormalizer)> {
-    let nn_file = run.join(NN_CONFIG_FILE);
+    let nn_file = RunDir::new(run).nn_config();
     let base = if nn_file.exists() { NnConfig::load(&nn_file)? } else { nn_config(cfg)? };
     let nn = cfg.train.method.networks(&base);
-    let norm_file = run.join(STATE_NORMALIZER_FILE);
+    let norm_file = RunDir::new(run).state_normalizer();
     let state_norm: MinMaxNormalizer = match std::fs::read_to_string(&norm_file) {
         Ok(text) => serde_json::from_str(&text).with_context(|| format!("reading {}", norm_file.display()))?,
         Err(_) if nn.obs == crate::nn::config::ObsMode::Rgb => {
@@ -52,17 +139,14 @@ pub fn run_networks(run: &Path, cfg: &Config) -> Result<(NnConfig, MinMaxNormali
 /// The run's trained DTAMP networks: its latest DTAMP checkpoint, with the planner of the latest
 /// planner-only checkpoint (`train.planner_steps`) when the run has one.
 pub fn load_dtamp(run: &Path, nn: &NnConfig, device: &Device) -> Result<Dtamp> {
-    let (_, ckpt) = latest_checkpoint(run, "dtamp")?;
+    let (_, ckpt) = latest_checkpoint(run, Stage::Dtamp)?;
     let mut dtamp = checkpoint::load_model(Dtamp::new(nn, device), &ckpt)?;
-    let planner_dir = run.join("checkpoints").join(PLANNER_STAGE);
+    let planner_dir = RunDir::new(run).checkpoints(Stage::Planner);
     if let Some((_, p)) = checkpoint::latest_valid(&planner_dir, |w| eprintln!("warning: {w}")) {
         dtamp.planner = checkpoint::load_model(dtamp.planner, &p)?;
     }
     Ok(dtamp)
 }
-
-/// The checkpoint folder (under `checkpoints/`) of the planner-only stage.
-pub const PLANNER_STAGE: &str = "planner";
 
 /// Loads the trained DTAMP networks of a run and, when its method uses one, the frozen skill
 /// decoder (inference copies). A Play-LMP run has no DTAMP networks: an error says so.
@@ -75,7 +159,7 @@ pub fn load_policy(run: &Path, device: &Device) -> Result<(Config, DtampPolicy)>
     let (nn, state_norm) = run_networks(run, &cfg)?;
     let dtamp = load_dtamp(run, &nn, device)?;
     let skill_decoder = if method.uses_lmp() {
-        let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
+        let (_, lmp_ckpt) = latest_checkpoint(run, Stage::Lmp)?;
         Some(checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?.decoder)
     } else {
         None
@@ -91,7 +175,7 @@ pub fn load_lmp(run: &Path, device: &Device) -> Result<(Config, LmpPolicy)> {
         bail!("{}: a {} run trains no Play-LMP model", run.display(), cfg.train.method.name());
     }
     let (nn, state_norm) = run_networks(run, &cfg)?;
-    let (_, lmp_ckpt) = latest_checkpoint(run, "lmp")?;
+    let (_, lmp_ckpt) = latest_checkpoint(run, Stage::Lmp)?;
     let lmp = checkpoint::load_model(Lmp::new(&nn, device), &lmp_ckpt)?;
     Ok((cfg, LmpPolicy { nn, lmp, state_norm, device: device.clone() }))
 }

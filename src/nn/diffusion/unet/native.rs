@@ -1,21 +1,9 @@
 //! The temporal U-Net on libtorch's own kernels, through [`torch_op`] (speed).
 //!
-//! At batch 1 (planning) and at the CPU default's small batches the U-Net is bound by per-op
-//! overhead, not arithmetic: through Burn's dispatch (and autodiff) layers each tensor op costs
-//! several µs, and a residual block is ~50 of them. Two levels of fusion:
-//! - training (autodiff): each `Conv1dBlock` outside a residual block and each
-//!   `ResidualTemporalBlock` is one [`torch_op`] node (~8 native kernels; its backward is
-//!   libtorch's autograd);
-//! - inference (no autodiff, e.g. the 300 steps of a DDPM plan): the whole ε_θ pass is one
-//!   untracked [`torch_op::call_untracked`], with no Burn op inside.
-//!
-//! Every module lists its parameters with [`Native::push_params`] and reads them back in the same
-//! order from a [`Cursor`] over their libtorch tensors. A module whose layout has no native
-//! equivalent here (no bias, asymmetric padding) pushes `None`, which sends the caller back to
-//! Burn's ops. The unit tests check both levels against Burn's ops, gradients included.
+//! (Design notes: docs/design.md, "Module notes", `nn/diffusion/unet/native.rs`.)
 
 use super::{Conv1dBlock, EmbedMlp, ResidualTemporalBlock, TemporalUnet};
-use crate::nn::torch_op::Input;
+use crate::nn::kernels::torch_op::Input;
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::{Linear, PaddingConfig1d};
@@ -89,10 +77,9 @@ const GEMM_CONV_MIN_WEIGHTS: i64 = 65_536;
 
 /// Conv1d (x (N, C_in, T) → (N, C_out, T')) as one matrix product over the unfolded input
 /// (im2col): rows (n, t'), columns (c_in, tap), times the weight as a (C_out, C_in · k) matrix.
-/// At the U-Net's shapes libtorch's CPU conv1d is 1.4–5× slower than this GEMM, forward and
-/// backward, most at the deep levels (T = 2 – 4, 512 – 2048 channels) where a paper-size U-Net
-/// holds most of its weights (measured in PyTorch 2.9, one thread: a paper-size training pass at
-/// batch 32 takes 1.7 s against 5.2 s, a batch-1 planning pass 88 – 120 ms against 212 ms).
+/// At the U-Net's shapes libtorch's CPU conv1d is slower than this GEMM, forward and backward,
+/// most at the deep levels (T = 2 – 4, 512 – 2048 channels) where a paper-size U-Net holds most of
+/// its weights (measurements: docs/performance.md, "GEMM-form convolutions").
 /// Below [`GEMM_CONV_MIN_WEIGHTS`] weights (the small levels: 32 – 64 channels at T = 16) the
 /// extra pad / unfold / copy kernels cost more than they save, and dilated or grouped
 /// convolutions keep libtorch's conv1d too.

@@ -7,11 +7,9 @@
 //! op-by-op loop ([`gru_sequence`]) serves single control steps, other backends, and as the
 //! reference the native path is tested against (outputs and every gradient).
 //!
-//! The loop evaluates Burn's `Gru` equations on its parameters with the three gates fused: one
-//! matmul for all T input projections and one hidden matmul per step (Burn's own loop does six
-//! matmuls and a full-tensor `slice_assign` per step, ~1.5× slower here).
+//! (Design notes: docs/design.md, "Module notes", `nn/models/gru.rs`.)
 
-use crate::nn::torch_gru;
+use crate::nn::kernels::torch_gru;
 use burn::nn::{Gru, GruConfig, Initializer, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
@@ -82,7 +80,7 @@ pub struct StackedGru {
     /// Run through [`torch_gru`] (one `at::gru` call) where possible.
     #[module(skip)]
     native: bool,
-    /// Tracked unidirectional stacks at least this wide take [`crate::nn::gru_bptt`]'s
+    /// Tracked unidirectional stacks at least this wide take [`crate::nn::kernels::gru_bptt`]'s
     /// hand-written backward pass ([`torch_gru::BPTT_MIN_HIDDEN`]; tests lower it).
     #[module(skip)]
     bptt_min_hidden: usize,
@@ -178,7 +176,7 @@ impl StackedGru {
     }
 
     /// Sets the width from which tracked unidirectional passes take the hand-written backward
-    /// pass ([`crate::nn::gru_bptt`]); both paths compute the same function.
+    /// pass ([`crate::nn::kernels::gru_bptt`]); both paths compute the same function.
     pub fn with_bptt_min_hidden(mut self, hidden: usize) -> Self {
         self.bptt_min_hidden = hidden;
         self

@@ -1,24 +1,10 @@
 //! A unidirectional GRU stack with a hand-written backward pass through time (BPTT), as one Burn
 //! op ([`torch_op::call_manual`]) on libtorch tensors.
 //!
-//! Why: libtorch's autograd through `at::gru` computes each hidden-weight gradient step by step —
-//! per time step one thin (3H × B)(B × H) product, added into a full 3H × H buffer. For the paper's
-//! Play-LMP skill decoder (H = 2048, B = 32, T = 16) that is 16 GEMMs with 32 rows and 16 passes over
-//! 50 MB per layer. Here the backward loop runs only the recurrence
-//! (dh_{t−1} = dh_t ⊙ z_t + dĝ_t Uᵀ) and every weight gradient is one GEMM over all T·B rows
-//! afterwards. A PyTorch prototype of this on our CPU (2 threads, 2 layers × 2048, batch 32 × 16):
-//! 2.47–2.94 s → 2.05–2.48 s forward + backward; at H = 256 no gain, so [`torch_gru`] takes this
-//! path only for stacks at least [`torch_gru::BPTT_MIN_HIDDEN`] wide.
-//!
-//! Equations (PyTorch's and Burn's reset-after GRU; gates in Burn's order update z, reset r, new n):
-//!   z = σ(x W_z + b_z + h U_z + c_z),  r = σ(x W_r + b_r + h U_r + c_r),
-//!   n = tanh(x W_n + b_n + r ⊙ (h U_n + c_n)),  h' = n + z ⊙ (h − n).
-//! Backward, per step with dh the gradient reaching h': dn̂ = dh ⊙ (1 − z) ⊙ (1 − n²) (n's
-//! pre-activation), dẑ = dh ⊙ (h − n) ⊙ z(1 − z), dr̂ = dn̂ ⊙ (h U_n + c_n) ⊙ r(1 − r); the input
-//! side's pre-activation gradient is [dẑ, dr̂, dn̂], the hidden side's [dẑ, dr̂, dn̂ ⊙ r].
+//! (Design notes: docs/design.md, "Module notes", `nn/kernels/gru_bptt.rs`.)
 
-use crate::nn::torch_gru::{Layout, flatten, theta_sizes};
-use crate::nn::torch_op::{self, Input, ManualBackward};
+use crate::nn::kernels::gru_layout::{Layout, flatten, theta_sizes};
+use crate::nn::kernels::torch_op::{self, Input, ManualBackward};
 use burn::nn::Gru;
 use burn::prelude::*;
 use tch::Tensor as T;

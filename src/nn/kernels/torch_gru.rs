@@ -6,70 +6,13 @@
 //! most of a Play-LMP update in per-op overhead (`dtamp bench nn`). `at::gru` runs the same
 //! recurrence (PyTorch's `reset_after` equations, which Burn's `Gru` also uses) in C++.
 //!
-//! How: the weights stay in Burn's `Gru` modules (checkpoints unchanged). Per call they are
-//! flattened into one vector θ (Burn's own autodiff routes θ's gradient back to each `Linear`);
-//! the [`torch_op`] node's inputs are (x, h_0, θ), and it rebuilds PyTorch's weight layout from
-//! θ's libtorch alias before calling `at::gru` (its backward is libtorch's autograd through that
-//! call). Any other backend gets `None` and the caller uses the op-by-op loop.
+//! (Design notes: docs/design.md, "Module notes", `nn/kernels/torch_gru.rs`.)
 
-use crate::nn::gru_bptt;
-use crate::nn::torch_op::{self, Input};
+use crate::nn::kernels::gru_bptt;
+use crate::nn::kernels::gru_layout::{Layout, flatten, theta_sizes};
+use crate::nn::kernels::torch_op::{self, Input};
 use burn::nn::Gru;
 use burn::prelude::*;
-
-/// The shape of a stack: `layers` × `dirs` GRUs of width `hidden`, the first reading `d_in`.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Layout {
-    pub d_in: usize,
-    pub hidden: usize,
-    pub layers: usize,
-    pub bidirectional: bool,
-}
-
-impl Layout {
-    fn dirs(&self) -> usize {
-        if self.bidirectional { 2 } else { 1 }
-    }
-
-    /// The input width of `layer`.
-    pub fn input(&self, layer: usize) -> usize {
-        if layer == 0 { self.d_in } else { self.dirs() * self.hidden }
-    }
-}
-
-/// θ: for each layer, for each direction, the three input weights (d, H) (update, reset, new, as
-/// Burn stores them), the three hidden weights (H, H), the three input biases and the three hidden
-/// biases, each flattened, concatenated into one vector.
-pub(crate) fn flatten(grus: &[&Gru]) -> Tensor<1> {
-    let mut parts = Vec::with_capacity(12 * grus.len());
-    for g in grus {
-        let gates = [&g.update_gate, &g.reset_gate, &g.new_gate];
-        for w in gates
-            .map(|c| c.input_transform.weight.val())
-            .into_iter()
-            .chain(gates.map(|c| c.hidden_transform.weight.val()))
-        {
-            let n = w.shape().num_elements();
-            parts.push(w.reshape([n]));
-        }
-        for lin in gates.map(|c| &c.input_transform).into_iter().chain(gates.map(|c| &c.hidden_transform)) {
-            let b = lin.bias.as_ref().expect("GRU gates have biases").val();
-            parts.push(b);
-        }
-    }
-    Tensor::cat(parts, 0)
-}
-
-/// The sizes of θ's pieces (see [`flatten`]): 12 per layer and direction.
-pub(crate) fn theta_sizes(l: Layout) -> Vec<i64> {
-    let h = l.hidden as i64;
-    (0..l.layers)
-        .flat_map(|layer| {
-            let d = l.input(layer) as i64;
-            (0..l.dirs()).flat_map(move |_| [[d * h; 3], [h * h; 3], [h; 3], [h; 3]].into_iter().flatten())
-        })
-        .collect()
-}
 
 /// PyTorch's flat weight list [w_ih, w_hh, b_ih, b_hh] per layer and direction (gate rows ordered
 /// reset, update, new) as views of θ.

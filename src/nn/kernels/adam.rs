@@ -1,19 +1,11 @@
 //! Adam as one pass over memory per parameter (speed): Burn's `Adam` spends ≈ 14 tensor ops, each
 //! a full read and write of the parameter's size, on every parameter; on a CPU these are memory
-//! bound and cost 54–62 ms of a 0.4 s Play-LMP / DTAMP update (`dtamp bench nn`). Here the first
+//! bound (`dtamp bench nn` measures the share of an update). Here the first
 //! and second moments m, v are updated in place and the new parameter written in one loop over the
 //! four arrays (θ, g, m, v). (One thread: the loop runs at memory speed, and the rayon pool is busy
 //! augmenting the next batch while an update runs.)
 //!
-//! The update is Burn's `Adam` exactly (which is PyTorch's: β = (β₁, β₂), bias corrections
-//! b₁ = 1 − β₁ᵗ, b₂ = 1 − β₂ᵗ, no weight decay, no AMSGrad), written as Burn writes it:
-//!   m ← β₁ m + (1 − β₁) g,  v ← β₂ v + (1 − β₂) g²,
-//!   θ ← θ − lr · (√b₂ / b₁) · m / (√v + ε √b₂),
-//! with the same f32 operations in the same order; results equal Burn's Adam's up to float
-//! rounding (libtorch's vectorised kernels round a few elements differently; a unit test bounds it).
-//! The state is Burn's own `AdamState` (the same record in checkpoints, so optimiser files written
-//! by either implementation load in the other). Tensors that are not contiguous f32 libtorch CPU
-//! tensors (CUDA, other backends) take Burn's `Adam`.
+//! (Design notes: docs/design.md, "Module notes", `nn/kernels/adam.rs`.)
 
 #![allow(deprecated)] // burn-tch is marked deprecated upstream; it is our backend (see nn::device).
 

@@ -3,7 +3,7 @@
 //! is g_k = [g^a_k ; g^c_k]. The deterministic path is the one the code uses (`kl_coeff = 0`); the
 //! unused stochastic variant is not ported.
 
-use crate::nn::mlp::{Mlp, l2_normalize};
+use crate::nn::models::mlp::{Mlp, l2_normalize};
 use burn::prelude::*;
 
 #[derive(Module, Debug)]

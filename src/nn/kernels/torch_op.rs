@@ -7,14 +7,7 @@
 //! the U-Net's Conv1d → GroupNorm → Mish block), calling it directly turns a dozen Burn nodes
 //! into one.
 //!
-//! How ([`call`]): the inputs are Burn tensors (activations and parameters alike, so Burn's
-//! autodiff keeps routing the parameters' gradients to their modules and checkpoints are
-//! unchanged). Untracked (inference, or no input requires a gradient), the closure runs under
-//! `no_grad` and its result becomes a plain Burn tensor. Tracked, the node's forward runs the
-//! closure on detached libtorch aliases of the tracked inputs that require grad, with libtorch's
-//! autograd recording, and keeps that tape as the node's state; its backward runs the tape once
-//! with the incoming gradient and hands each tracked input's gradient back to Burn.
-//! Tensors on any other backend get `None` and the caller runs its Burn ops instead.
+//! (Design notes: docs/design.md, "Module notes", `nn/kernels/torch_op.rs`.)
 
 #![allow(deprecated)] // burn-tch is marked deprecated upstream; it is our backend (see nn::device).
 

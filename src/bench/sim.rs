@@ -57,7 +57,7 @@ pub fn bench_sim(config: &Config, steps: usize) -> Result<SimBench> {
         }
     });
 
-    let mut env = Env::new(Arc::clone(&scene), config);
+    let mut env = Env::new(Arc::clone(&scene), &config.sim);
     let (wall_c, cpu_c) = measure(|| {
         for t in 0..steps {
             if env.step(&wander_action(t)).is_err() {
@@ -66,7 +66,7 @@ pub fn bench_sim(config: &Config, steps: usize) -> Result<SimBench> {
         }
     });
 
-    let mut env = Env::with_renderer(Arc::clone(&scene), config)?;
+    let mut env = Env::with_renderer(Arc::clone(&scene), &config.sim, &config.render)?;
     let mut images = env.new_images()?;
     let render_n = steps / 2;
     let (wall_r, cpu_r) = measure(|| {
@@ -128,7 +128,7 @@ pub fn bench_collect(config: &Config, frames: usize) -> Result<()> {
         let factory: crate::sim::pool::EnvFactory = {
             let scene = Arc::clone(&scene);
             let cfg = cfg.clone();
-            Arc::new(move |_| Env::with_renderer(Arc::clone(&scene), &cfg))
+            Arc::new(move |_| Env::with_renderer(Arc::clone(&scene), &cfg.sim, &cfg.render))
         };
         let pool = crate::sim::pool::EnvPool::new(workers, factory);
         std::fs::create_dir_all(&dir)?;

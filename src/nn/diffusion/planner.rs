@@ -1,22 +1,12 @@
 //! The latent diffusion milestone planner (reference §2.7, paper §3.3–3.4): ε_θ (the temporal
 //! U-Net) plus the noise schedule, conditioned on g_0 and g_goal by inpainting rows 0 and H−1.
 //!
-//! - Training: n ~ U{0..N−1}, ε ~ N(0, I) with ε rows 0, H−1 zeroed, x_n = √ᾱ_n g + √(1−ᾱ_n) ε,
-//!   rows 0 and H−1 of x_n overwritten by the clean g, ε̂ rows 0, H−1 zeroed, loss = mean (ε̂ − ε)²
-//!   over B·H·C (the zeroed rows count in the denominator, as in the code). With a Δ-conditioned
-//!   U-Net the condition Δ/Δ_max is dropped (∅) with probability `unet.condition_dropout`.
-//! - Sampling: a [`Scheduler`](crate::nn::diffusion::Scheduler) from the config (DDPM, DDIM-k or
-//!   the paper's eq. 10), with optional minimum-temporal-distance guidance (paper eq. 13):
-//!   ε̂ = ε_θ(x, ∅, n) + β [ε_θ(x, Δ_target, n) − ε_θ(x, ∅, n)], both passes in one batch.
-//! - `diffusion.prediction = "x0"` (Diffuser's `predict_epsilon=False`; ours for DTAMP): the
-//!   network outputs x̂_0 and the loss is mean (x̂_0 − g)² over the free rows (same denominator);
-//!   sampling converts x̂_0 to ε̂ = (x_n − √ᾱ_n x̂_0) / √(1 − ᾱ_n) before the scheduler and the
-//!   guidance, which are linear in ε̂ and so unchanged.
+//! (Design notes: docs/design.md, "Module notes", `nn/diffusion/planner.rs`.)
 
 use crate::nn::config::{NnConfig, PlannerConfig, Prediction, UnetConfig};
+use crate::nn::diffusion::unet::{DeltaCondition, TemporalUnet};
 use crate::nn::diffusion::{Inpaint, NoiseSchedule, sample, scheduler_for};
 use crate::nn::rng::{bernoulli_column, gaussian_like};
-use crate::nn::unet::{DeltaCondition, TemporalUnet};
 use anyhow::{Result, bail};
 use burn::prelude::*;
 use rand::Rng;

@@ -9,7 +9,7 @@
 //! backward pass libtorch's autograd through them. Off libtorch (or for a layer without bias or
 //! with asymmetric padding) the caller's Burn ops run instead.
 
-use crate::nn::torch_op::{self, Input};
+use crate::nn::kernels::torch_op::{self, Input};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::prelude::*;

@@ -1,10 +1,15 @@
-//! Command-line interface: parsing only; each subcommand calls one function.
+//! The command layer (the binary's, never imported by the library): clap argument structs, one
+//! function per subcommand applying its flags to the configuration (then validated once) and
+//! calling the library; `calvin-train` composes training → evaluation → seed comparison here.
 
-use crate::config::Config;
-use crate::sim::{Camera, Env, Scene};
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
-use std::path::{Path, PathBuf};
+use dtamp::config::Config;
+use dtamp::eval::report::Report;
+use dtamp::sim::{Camera, Env, Scene};
+use dtamp::train::pipeline::{TrainOpts, TrainSummary};
+use dtamp::train::timing::Part;
+use std::path::PathBuf;
 use std::sync::Arc;
 
 #[derive(Parser, Debug)]
@@ -60,20 +65,12 @@ pub struct ProbeArgs {
     /// diffusion.latent_scale of a fresh U-Net; implies --fresh.
     #[arg(long)]
     pub latent_scale: Option<f64>,
-    /// diffusion.prediction of a fresh U-Net ("epsilon" or "x0"); implies --fresh.
-    #[arg(long, value_parser = parse_prediction)]
-    pub prediction: Option<crate::nn::config::Prediction>,
+    /// diffusion.prediction of a fresh U-Net; implies --fresh.
+    #[arg(long, value_enum)]
+    pub prediction: Option<dtamp::nn::config::Prediction>,
     /// Held-out sequences (validation episodes) measured.
     #[arg(long, default_value_t = 64)]
     pub sequences: usize,
-}
-
-fn parse_prediction(s: &str) -> Result<crate::nn::config::Prediction, String> {
-    match s {
-        "epsilon" => Ok(crate::nn::config::Prediction::Epsilon),
-        "x0" => Ok(crate::nn::config::Prediction::X0),
-        _ => Err(format!("{s:?}: expected \"epsilon\" or \"x0\"")),
-    }
 }
 
 #[derive(Args, Debug)]
@@ -114,22 +111,20 @@ pub struct EvaluateArgs {
     /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// dtamp, dtamp_replan, dtamp_no_planner, dtamp_recorded, gcbc, play_lmp, skill_replay, or the
-    /// trivial agents replay, random and zero, which need no --run (default: eval.agent; runs of the
-    /// gcbc and play_lmp methods use their own agent).
-    #[arg(long)]
-    pub agent: Option<String>,
-    /// windows (pairs start at the play's skill windows, every pair its own event) or reference (the
-    /// released script's pairs from every start frame) (default: eval.protocol).
-    #[arg(long)]
-    pub protocol: Option<String>,
+    /// The agent (default: eval.agent; runs of the gcbc and play_lmp methods use their own); the
+    /// trivial agents replay, random and zero need no --run.
+    #[arg(long, value_enum)]
+    pub agent: Option<dtamp::config::AgentKind>,
+    /// The evaluation pairs (default: eval.protocol).
+    #[arg(long, value_enum)]
+    pub protocol: Option<dtamp::config::Protocol>,
     /// Held-out evaluation: score the run on this dataset's validation pairs (e.g. another play
     /// seed); a dataset of another scene, controller or image size is refused.
     #[arg(long, value_name = "DATASET", conflicts_with = "dataset")]
     pub pairs_from: Option<PathBuf>,
-    /// Planner ablation: config, ddpm, ddim or paper_eq10 (default: eval.sampler).
-    #[arg(long)]
-    pub sampler: Option<String>,
+    /// Planner ablation: the reverse process (default: eval.sampler).
+    #[arg(long, value_enum)]
+    pub sampler: Option<dtamp::config::EvalSampler>,
     /// Planner ablation: DDIM reverse steps k.
     #[arg(long)]
     pub ddim_steps: Option<usize>,
@@ -145,9 +140,9 @@ pub struct EvaluateArgs {
     /// τ_lim: steps before a milestone is given up (default: eval.tau_lim).
     #[arg(long)]
     pub tau_lim: Option<usize>,
-    /// Skill decoder output → action: mean (the reference), mode or sample (default: eval.skill_action).
-    #[arg(long)]
-    pub skill_action: Option<String>,
+    /// Skill decoder output → action (default: eval.skill_action).
+    #[arg(long, value_enum)]
+    pub skill_action: Option<dtamp::nn::models::lmp::SkillAction>,
     /// Robustness: probability of a random action per step (default: the run's sim.random_action_prob).
     #[arg(long)]
     pub random_action_prob: Option<f64>,
@@ -157,23 +152,9 @@ pub struct EvaluateArgs {
     /// Only pairs whose target tasks include this one (e.g. open_drawer).
     #[arg(long)]
     pub only_task: Option<String>,
-    /// Pair order: shortest (every n shortest first), spread (evenly over the lengths) or per_task
-    /// (the reference's one-task protocol: shortest first per task) (default: eval.pair_order).
-    #[arg(long)]
-    pub pair_order: Option<String>,
-}
-
-/// The config enum named by a flag's value (its TOML spelling), or an error naming the flag,
-/// the value and the `choices`.
-fn choice<T: serde::de::DeserializeOwned>(value: &Option<String>, flag: &str, choices: &str) -> Result<Option<T>> {
-    value
-        .as_deref()
-        .map(|v| {
-            toml::Value::String(v.into())
-                .try_into::<T>()
-                .map_err(|_| anyhow::anyhow!("{flag} {v}: unknown value; choose {choices}"))
-        })
-        .transpose()
+    /// Pair order of the reference protocol (default: eval.pair_order).
+    #[arg(long, value_enum)]
+    pub pair_order: Option<dtamp::config::PairOrder>,
 }
 
 /// `on` / `off`.
@@ -232,10 +213,10 @@ pub struct TrainArgs {
     /// Continue from the run's last valid checkpoints (and an unfinished collection).
     #[arg(long)]
     pub resume: bool,
-    /// What to train: dtamp, dtamp_no_lmp, dtamp_no_recon, dtamp_no_gcil, gcbc or play_lmp
-    /// (default: train.method). Another method than dtamp trains into OUT/<run>-<method>.
-    #[arg(long)]
-    pub method: Option<String>,
+    /// What to train (default: train.method). Another method than dtamp trains into
+    /// OUT/<run>-<method>.
+    #[arg(long, value_enum)]
+    pub method: Option<dtamp::config::Method>,
     /// Run name (default: train.run).
     #[arg(long)]
     pub run: Option<String>,
@@ -334,7 +315,7 @@ pub enum BenchWhat {
     /// Neural modules: DTAMP/LMP update, DDPM vs DDIM planning and control-step latency.
     Nn {
         #[command(flatten)]
-        args: crate::nn::bench::NnBenchArgs,
+        args: dtamp::bench::nn::NnBenchArgs,
     },
 }
 
@@ -345,11 +326,11 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Skills(a) => skills(&a),
         Command::Collect(a) => collect(&a),
         Command::DataStats(a) => {
-            let ds = crate::data::store::Dataset::open(&a.dataset)?;
-            let stats = crate::data::stats::of_dataset(&ds)?;
+            let ds = dtamp::data::store::Dataset::open(&a.dataset)?;
+            let stats = dtamp::data::stats::of_dataset(&ds)?;
             let name = a.dataset.display().to_string();
             let out = a.out.clone().unwrap_or_else(|| a.dataset.join("stats"));
-            crate::data::stats::write(&stats, &name, &out)?;
+            dtamp::data::stats::write(&stats, &name, &out)?;
             print!("{}", stats.markdown(&name));
             println!("\nwritten to {}", out.display());
             Ok(())
@@ -357,7 +338,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(a) => evaluate(&a),
         Command::DumpMilestones(a) => dump_milestones(&a),
         Command::ProbePlanner(a) => {
-            let opts = crate::train::probe::ProbeOpts {
+            let opts = dtamp::train::probe::ProbeOpts {
                 run: run_dir(&a.run),
                 dataset: a.run.dataset.clone(),
                 out: a.run.out.clone(),
@@ -373,42 +354,33 @@ pub fn run(cli: Cli) -> Result<()> {
                 device: device(&a.run.device)?,
                 show_progress: true,
             };
-            print!("{}", crate::train::probe::probe_planner(&opts)?.markdown());
+            print!("{}", dtamp::train::probe::probe_planner(&opts)?.markdown());
             Ok(())
         }
         Command::Compare(a) => {
-            let methods = crate::eval::compare::compare(&a.reports)?;
-            crate::eval::compare::write(&methods, &a.out)?;
-            print!("{}", crate::eval::compare::markdown(&methods));
+            let methods = dtamp::eval::compare::compare(&a.reports)?;
+            dtamp::eval::compare::write(&methods, &a.out)?;
+            print!("{}", dtamp::eval::compare::markdown(&methods));
             println!("written to {}", a.out.join("compare.md").display());
             Ok(())
         }
         Command::Bench(b) => match b.what {
             BenchWhat::Sim { steps, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
-                let r = crate::bench::bench_sim(&cfg, steps)?;
-                crate::bench::print_sim(&cfg, &r);
+                let r = dtamp::bench::sim::bench_sim(&cfg, steps)?;
+                dtamp::bench::sim::print_sim(&cfg, &r);
                 Ok(())
             }
             BenchWhat::Collect { frames, config } => {
                 let cfg = Config::load_or_default(config.config.as_deref())?;
-                crate::bench::bench_collect(&cfg, frames)
+                dtamp::bench::sim::bench_collect(&cfg, frames)
             }
             BenchWhat::Nn { args } => {
-                print!("{}", crate::nn::bench::markdown(&crate::nn::bench::run(&args)?));
+                print!("{}", dtamp::bench::nn::markdown(&dtamp::bench::nn::run(&args)?));
                 Ok(())
             }
         },
     }
-}
-
-/// Writes `rgb` (size × size × 3) as a PNG, atomically (temp file + rename).
-pub fn write_png(path: &Path, size: u32, rgb: &[u8]) -> Result<()> {
-    let img = image::RgbImage::from_raw(size, size, rgb.to_vec()).context("image buffer has the wrong size")?;
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
 }
 
 fn calvin_train(a: &TrainArgs) -> Result<()> {
@@ -416,16 +388,13 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
     if let Some(r) = &a.run {
         cfg.train.run = r.clone();
     }
-    if let Some(m) = &a.method {
-        cfg.train.method = crate::config::Method::parse(m).map_err(anyhow::Error::msg)?;
-        if cfg.train.method != crate::config::Method::Dtamp && a.run.is_none() {
+    if let Some(m) = a.method {
+        cfg.train.method = m;
+        if cfg.train.method != dtamp::config::Method::Dtamp && a.run.is_none() {
             cfg.train.run = format!("{}-{}", cfg.train.run, cfg.train.method.name());
         }
     }
     if let Some(p) = a.random_action_prob {
-        if !(0.0..=1.0).contains(&p) {
-            anyhow::bail!("--random-action-prob {p}: must be a probability in [0, 1]");
-        }
         cfg.sim.random_action_prob = p;
         if p > 0.0 {
             cfg.train.dataset = format!("{}-p{p}", cfg.train.dataset);
@@ -438,9 +407,10 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
     if a.seeds > 1 && a.lmp_from.is_some() {
         anyhow::bail!("--lmp-from borrows one run's stage: it cannot be combined with --seeds {}", a.seeds);
     }
-    let spec: crate::nn::device::DeviceSpec = a.device.parse()?;
-    crate::train::pipeline::nn_config(&cfg)?;
-    let opts = crate::train::pipeline::TrainOpts {
+    let spec: dtamp::nn::device::DeviceSpec = a.device.parse()?;
+    cfg.validate("the command line")?;
+    dtamp::train::pipeline::nn_config(&cfg)?;
+    let opts = TrainOpts {
         out: a.out.clone(),
         seed: a.seed,
         device: spec.device(),
@@ -450,22 +420,71 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
         show_progress: true,
     };
     if a.seeds == 1 {
-        print_summary(&crate::train::pipeline::calvin_train(&cfg, &opts)?);
+        train_and_evaluate(&cfg, &opts)?;
         return Ok(());
     }
-    let (runs, compare) = crate::train::pipeline::calvin_train_seeds(&cfg, &opts, a.seeds)?;
-    for s in &runs {
-        print_summary(s);
+    // `--seeds n`: seeds S … S + n − 1, each into `<run>-s<seed>` (one dataset for all), then one
+    // comparison of their evaluations (mean ± std over seeds) in `<out>/<run>-seeds/`.
+    let mut evaluated = Vec::new();
+    for k in 0..a.seeds as u64 {
+        let seed = a.seed + k;
+        let mut c = cfg.clone();
+        c.train.run = format!("{}-s{seed}", cfg.train.run);
+        println!("seed {seed} ({} of {}): run {}", k + 1, a.seeds, c.train.run);
+        let (s, report) = train_and_evaluate(&c, &TrainOpts { seed, ..opts.clone() })?;
+        if report.is_some() {
+            evaluated.push(s.run_dir);
+        }
     }
-    if let Some(dir) = compare {
-        print!("{}", std::fs::read_to_string(dir.join("compare.md"))?);
+    if !evaluated.is_empty() {
+        let dir = a.out.join(format!("{}-seeds", cfg.train.run));
+        let methods = dtamp::eval::compare::compare(&evaluated)?;
+        dtamp::eval::compare::write(&methods, &dir)?;
+        print!("{}", dtamp::eval::compare::markdown(&methods));
         println!("seed comparison: {}", dir.join("compare.md").display());
     }
     Ok(())
 }
 
-fn print_summary(s: &crate::train::pipeline::TrainSummary) {
+/// Trains one run, then (with `train.evaluate`) scores it with its own `[eval]` into `<run>/eval`
+/// (also for a run trained with random actions, whose evaluation would otherwise be named
+/// `eval-p<prob>`: `compare`, `--seeds` and the summary find it there). A failed evaluation is
+/// reported; the trained run is kept.
+fn train_and_evaluate(cfg: &Config, opts: &TrainOpts) -> Result<(TrainSummary, Option<Report>)> {
+    let mut s = dtamp::train::pipeline::calvin_train(cfg, opts)?;
+    print_summary(&s);
+    if !cfg.train.evaluate {
+        return Ok((s, None));
+    }
+    let t0 = std::time::Instant::now();
+    let eo = dtamp::eval::EvalOpts {
+        dataset: Some(s.data_dir.clone()),
+        out: Some(dtamp::run::RunDir::new(&s.run_dir).eval()),
+        show_progress: opts.show_progress,
+        ..dtamp::eval::EvalOpts::new(s.run_dir.clone(), opts.seed, opts.device.clone())
+    };
+    let report = match dtamp::eval::evaluate(&eo) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            eprintln!("warning: the evaluation of {} failed (the trained run is kept): {e:#}", s.run_dir.display());
+            None
+        }
+    };
+    let secs = t0.elapsed().as_secs_f64();
+    s.timing.add(Part::Eval, secs)?;
+    if let Some(r) = &report {
+        println!(
+            "evaluation ({secs:.0} s): {}; report in {}",
+            dtamp::eval::summary_line(r),
+            eo.out.as_ref().expect("set above").join("report.md").display()
+        );
+    }
+    Ok((s, report))
+}
+
+fn print_summary(s: &TrainSummary) {
     let fl = |x: Option<(f64, f64)>| x.map_or("skipped".to_string(), |(a, b)| format!("{a:.4} → {b:.4}"));
+    let t = |p| s.timing.seconds(p);
     println!(
         "run {}: LMP loss {}, DTAMP loss {}, planner loss {}; data {:.0} s, LMP {:.0} s, labels {:.0} s, \
          DTAMP {:.0} s (data wait {:.1} %), planner {:.0} s",
@@ -473,20 +492,17 @@ fn print_summary(s: &crate::train::pipeline::TrainSummary) {
         fl(s.lmp_first_last),
         fl(s.dtamp_first_last),
         fl(s.planner_first_last),
-        s.seconds[0],
-        s.seconds[1],
-        s.seconds[2],
-        s.seconds[3],
+        t(Part::Data),
+        t(Part::Lmp),
+        t(Part::Labels),
+        t(Part::Dtamp),
         100.0 * s.wait_fraction,
-        s.seconds[4]
+        t(Part::Planner)
     );
-    if let Some(e) = &s.eval {
-        println!("evaluation ({:.0} s): {e}; report in {}", s.seconds[5], s.run_dir.join("eval/report.md").display());
-    }
 }
 
 fn device(s: &str) -> Result<burn::prelude::Device> {
-    let spec: crate::nn::device::DeviceSpec = s.parse()?;
+    let spec: dtamp::nn::device::DeviceSpec = s.parse()?;
     Ok(spec.device())
 }
 
@@ -496,44 +512,44 @@ fn run_dir(a: &RunArgs) -> PathBuf {
 }
 
 fn evaluate(a: &EvaluateArgs) -> Result<()> {
-    let agent = a.agent.as_deref().map(crate::config::AgentKind::parse).transpose().map_err(anyhow::Error::msg)?;
+    let agent = a.agent;
     // A trivial agent scores a dataset without any run; every other agent needs one.
     let run = match (&a.run.run, agent) {
         (None, Some(k)) if k.is_trivial() => None,
         _ => Some(run_dir(&a.run)),
     };
-    let opts = crate::eval::EvalOpts {
+    let opts = dtamp::eval::EvalOpts {
         run,
         out: a.run.out.clone(),
         dataset: a.run.dataset.clone(),
         pairs_from: a.pairs_from.clone(),
-        protocol: choice(&a.protocol, "--protocol", "windows or reference")?,
+        protocol: a.protocol,
         rollouts: a.rollouts,
         tasks: a.tasks.clone(),
         agent,
         workers: a.workers,
         only_task: a.only_task.clone(),
-        pair_order: choice(&a.pair_order, "--pair-order", "shortest, spread or per_task")?,
-        planner: crate::eval::PlannerOverrides {
-            sampler: choice(&a.sampler, "--sampler", "config, ddpm, ddim or paper_eq10")?,
+        pair_order: a.pair_order,
+        planner: dtamp::eval::PlannerOverrides {
+            sampler: a.sampler,
             ddim_steps: a.ddim_steps,
             guidance: a.guidance.map(|g| g == Toggle::On),
             delta_target: a.delta_target,
             delta: a.delta,
             tau_lim: a.tau_lim,
-            skill_action: choice(&a.skill_action, "--skill-action", "mean, mode or sample")?,
+            skill_action: a.skill_action,
         },
         random_action_prob: a.random_action_prob,
         seed: a.run.seed,
         device: device(&a.run.device)?,
         show_progress: true,
     };
-    crate::eval::evaluate(&opts)?;
+    dtamp::eval::evaluate(&opts)?;
     Ok(())
 }
 
 fn dump_milestones(a: &DumpArgs) -> Result<()> {
-    let opts = crate::eval::DumpOpts {
+    let opts = dtamp::eval::DumpOpts {
         run: run_dir(&a.run),
         out: a.run.out.clone(),
         dataset: a.run.dataset.clone(),
@@ -543,33 +559,36 @@ fn dump_milestones(a: &DumpArgs) -> Result<()> {
         device: device(&a.run.device)?,
         show_progress: true,
     };
-    crate::eval::dump_milestones(&opts)?;
+    dtamp::eval::dump_milestones(&opts)?;
     Ok(())
 }
 
 fn collect(a: &CollectArgs) -> Result<()> {
     let mut cfg = Config::load_or_default(a.config.config.as_deref())?;
     if let Some(p) = a.random_action_prob {
-        if !(0.0..=1.0).contains(&p) {
-            anyhow::bail!("--random-action-prob {p}: must be a probability in [0, 1]");
-        }
         cfg.sim.random_action_prob = p;
     }
-    let frames = a.frames.unwrap_or(cfg.collect.frames);
     if let Some(v) = a.validation_frames {
-        if v == 0 {
-            anyhow::bail!("--validation-frames must be ≥ 1 (the evaluation pairs come from them)");
-        }
         cfg.collect.validation_frames = v;
     }
-    let workers = a.workers.unwrap_or(cfg.collect.workers);
+    if let Some(w) = a.workers {
+        cfg.collect.workers = w;
+    }
+    if let Some(f) = a.frames {
+        cfg.collect.frames = f;
+    }
+    cfg.validate("the command line")?;
+    if cfg.collect.frames == 0 {
+        anyhow::bail!("--frames must be ≥ 1");
+    }
+    let (frames, workers) = (cfg.collect.frames, cfg.collect.workers);
     println!(
         "collecting {frames} + {} validation frames with {workers} workers into {}: {}",
         cfg.collect.validation_frames,
         a.out.display(),
-        crate::play::collect::describe(&cfg.collect)
+        dtamp::play::collect::describe(&cfg.collect)
     );
-    let s = crate::play::collect::collect(&cfg, &a.out, frames, workers, a.seed, a.resume, true)?;
+    let s = dtamp::play::collect::collect(&cfg, &a.out, frames, workers, a.seed, a.resume, true)?;
     println!(
         "{} episodes, {} frames, {} annotated tasks; evaluation pairs 1/2/3 tasks: windows {} / {} / {}, \
          reference {} / {} / {}; {:.0} s ({:.0} frames/s){}",
@@ -590,8 +609,8 @@ fn collect(a: &CollectArgs) -> Result<()> {
             String::new()
         }
     );
-    let ds = crate::data::store::Dataset::open(&a.out)?;
-    println!("{}", crate::data::stats::of_dataset(&ds)?.headline());
+    let ds = dtamp::data::store::Dataset::open(&a.out)?;
+    println!("{}", dtamp::data::stats::of_dataset(&ds)?.headline());
     println!("(`dtamp data-stats {}` for the full statistics)", a.out.display());
     Ok(())
 }
@@ -601,9 +620,9 @@ fn skills(a: &SkillsArgs) -> Result<()> {
         anyhow::bail!("--attempts must be ≥ 1");
     }
     let cfg = Config::load_or_default(a.config.config.as_deref())?;
-    let style = if a.play_style { None } else { Some(crate::play::teleop::Style::EXACT) };
+    let style = if a.play_style { None } else { Some(dtamp::play::teleop::Style::EXACT) };
     let t0 = std::time::Instant::now();
-    let stats = crate::play::measure::measure_all(&cfg, a.attempts, a.seed, style, a.only.as_deref())?;
+    let stats = dtamp::play::measure::measure_all(&cfg, a.attempts, a.seed, style, a.only.as_deref())?;
     if stats.is_empty() {
         anyhow::bail!("--only {}: no task name contains it", a.only.as_deref().unwrap_or(""));
     }
@@ -625,7 +644,7 @@ fn render(a: &RenderArgs) -> Result<()> {
     let cfg = Config::load_or_default(a.config.config.as_deref())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
-    let mut env = Env::with_renderer(Arc::clone(&scene), &cfg)?;
+    let mut env = Env::with_renderer(Arc::clone(&scene), &cfg.sim, &cfg.render)?;
     env.reset(a.seed);
     let mut images = env.new_images()?;
     // (name, steps, action): a short scripted tour — reach over the table, descend, close.
@@ -646,24 +665,9 @@ fn render(a: &RenderArgs) -> Result<()> {
         ] {
             let cam_name = if cam == Camera::Static { "static" } else { "gripper" };
             let path = a.out.join(format!("{i}_{name}_{cam_name}.png"));
-            write_png(&path, size, rgb)?;
+            dtamp::util::write_rgb_png(&path, size, rgb)?;
         }
     }
     println!("wrote {} PNGs to {}", 2 * phases.len(), a.out.display());
     Ok(())
-}
-
-/// A progress bar with ETA (hidden when `show` is false, e.g. in tests).
-pub fn progress_bar(len: u64, show: bool, label: &str) -> indicatif::ProgressBar {
-    if !show {
-        return indicatif::ProgressBar::hidden();
-    }
-    let bar = indicatif::ProgressBar::new(len);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(&format!(
-            "{label:>8} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} ({{per_sec}}, ETA {{eta}}) {{msg}}"
-        ))
-        .expect("template"),
-    );
-    bar
 }

@@ -1,25 +1,16 @@
 //! Play-LMP skill model (reference §2.8): pretrained, then frozen; DTAMP's actor outputs its
 //! skill latents z ∈ (−1, 1)^skill_dim and its decoder turns (images, z) into robot actions.
 //!
-//! - Recognition q(z | τ): Perc(o_t) ‖ a_t → stacked bidirectional GRU → [fwd_{T−1} ; bwd_0] →
-//!   Linear → (μ, log σ ∈ [−20, 2]), a tanh-squashed Gaussian.
-//! - Proposal p(z | s_0, s_goal): [Perc(s_0) ; Enc(Perc(s_goal))] → MLP → (μ, log σ). One perception
-//!   serves both inputs.
-//! - Decoder π(a | o_≤t, z): Perc(o_t) ‖ z → stacked GRU → DML head for the end-effector dims and a
-//!   Bernoulli logit for the gripper (the last action dim, ±1).
-//! - Loss: −mean_{B,T}[mean_eef log p_DML + log p_grip] + kl_coeff · KL_bal with
-//!   KL_bal = ρ KL(q ‖ sg(p)) + (1 − ρ) KL(sg(q) ‖ p) between the pre-tanh Gaussians (mean over
-//!   batch and dims), z = tanh(μ_q + σ_q ε). Padded steps count (no mask), as in the code.
+//! (Design notes: docs/design.md, "Module notes", `nn/models/lmp.rs`.)
 
 use crate::nn::config::{LmpConfig, NnConfig};
-use crate::nn::dml::Dml;
-use crate::nn::encoder::GoalEncoder;
-use crate::nn::gru::StackedGru;
-use crate::nn::mlp::Mlp;
-use crate::nn::perception::{Obs, Perception};
+use crate::nn::models::dml::Dml;
+use crate::nn::models::encoder::GoalEncoder;
+use crate::nn::models::gru::StackedGru;
+use crate::nn::models::mlp::Mlp;
+use crate::nn::models::perception::{Obs, Perception};
 use crate::nn::rng::gaussian_like;
 use crate::nn::trainer::{LossValues, Trainer, finite_values};
-use crate::sim::env::ROBOT_OBS_DIM;
 use anyhow::{Result, bail};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
@@ -144,8 +135,9 @@ pub struct ActionDistribution {
 }
 
 /// How the skill decoder's action distribution becomes the executed action.
-#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum SkillAction {
     /// The reference: Σ_j softmax(π)_j μ_j per end-effector dim (between the modes when unsure).
     #[default]
@@ -204,7 +196,7 @@ pub struct SkillDecoder {
     gripper: Linear,
     eef_dims: usize,
     n_mixtures: usize,
-    /// Width of the proprioception input (`lmp.decoder_proprio`: ROBOT_OBS_DIM, else 0).
+    /// Width of the proprioception input (`lmp.decoder_proprio`: `proprio_dim`, else 0).
     proprio_dim: usize,
 }
 
@@ -215,7 +207,7 @@ impl SkillDecoder {
         let h = l.decoder_hidden;
         let eef = l.action_dim - 1;
         let head = || LinearConfig::new(h, eef * l.n_mixtures).init(device);
-        let proprio_dim = if nn.skill_decoder_proprio() { ROBOT_OBS_DIM } else { 0 };
+        let proprio_dim = if nn.skill_decoder_proprio() { nn.proprio_dim } else { 0 };
         SkillDecoder {
             gru: StackedGru::new(perception.out_dim() + l.skill_dim + proprio_dim, h, l.decoder_layers, false, device),
             means: head(),
@@ -234,8 +226,13 @@ impl SkillDecoder {
         self.proprio_dim > 0
     }
 
+    /// Width of the proprioception input (0 without it).
+    pub fn proprio_dim(&self) -> usize {
+        self.proprio_dim
+    }
+
     /// π(a_t | o_{≤t}, z) for every t of (B, T, …) frames, continuing from `state` (fresh if None).
-    /// `proprio` is (B, T, ROBOT_OBS_DIM) normalised robot_obs, required iff
+    /// `proprio` is (B, T, proprio_dim) normalised robot_obs, required iff
     /// [`uses_proprio`](Self::uses_proprio) (ignored otherwise).
     pub fn forward(
         &self,
@@ -287,7 +284,7 @@ pub struct LmpBatch {
     pub actions: Tensor<3>,
     /// (B, 1, …) goal frame o_{t+ℓ}.
     pub goal: Obs,
-    /// (B, T, ROBOT_OBS_DIM) normalised robot_obs of the window's frames (`lmp.decoder_proprio`).
+    /// (B, T, proprio_dim) normalised robot_obs of the window's frames (`lmp.decoder_proprio`).
     pub proprio: Option<Tensor<3>>,
 }
 
@@ -350,9 +347,10 @@ impl Lmp {
                 self.cfg.action_dim
             );
         }
-        if self.decoder.uses_proprio() && batch.proprio.as_ref().is_none_or(|p| p.dims() != [b, t, ROBOT_OBS_DIM]) {
+        let pd = self.decoder.proprio_dim();
+        if self.decoder.uses_proprio() && batch.proprio.as_ref().is_none_or(|p| p.dims() != [b, t, pd]) {
             bail!(
-                "LMP batch: lmp.decoder_proprio needs robot_obs of shape [{b}, {t}, {ROBOT_OBS_DIM}], got {:?}",
+                "LMP batch: lmp.decoder_proprio needs robot_obs of shape [{b}, {t}, {pd}], got {:?}",
                 batch.proprio.as_ref().map(|p| p.dims())
             );
         }

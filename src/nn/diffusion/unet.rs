@@ -1,18 +1,9 @@
 //! Temporal U-Net ε_θ(g^n_{0:H−1}, n, Δ) (reference §2.6; decision-diffuser's TemporalUnet).
 //!
-//! - Input/output (B, H, C) with C = D, convolved channels-first over the horizon.
-//! - Time embedding: sinusoidal(dim) of the raw step n → Linear dim→4dim → Mish → Linear 4dim→dim.
-//! - Optional Δ embedding (`unet.delta_condition`): Δ/Δ_max → Linear 1→dim → Mish → dim→4dim → Mish
-//!   → 4dim→dim, multiplied by a per-sample keep mask (0 = the unconditional ∅ of classifier-free
-//!   guidance) and concatenated to the time embedding.
-//! - Channels [C, dim·m_0, dim·m_1, …]; every down level has 2 residual blocks, pushes its skip,
-//!   then downsamples (Conv1d k3 s2 p1) except the last; mid has 2 blocks; the up levels (one fewer)
-//!   concat a popped skip, run 2 blocks, and all upsample (ConvTranspose1d k4 s2 p1). The first
-//!   level's skip is pushed but never popped (the inherited Diffuser quirk, kept for parity).
-//! - Final: Conv1dBlock(dim, dim) → Conv1d(dim, C, 1).
+//! (Design notes: docs/design.md, "Module notes", `nn/diffusion/unet.rs`.)
 
 use crate::nn::config::UnetConfig;
-use crate::nn::torch_op::{self, Input};
+use crate::nn::kernels::torch_op::{self, Input};
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::prelude::*;

@@ -4,9 +4,9 @@
 //! the actor uses the minimum over heads. No target networks.
 
 use crate::nn::config::NnConfig;
-use crate::nn::encoder::GoalEncoder;
-use crate::nn::mlp::Mlp;
-use crate::nn::perception::{Obs, Perception};
+use crate::nn::models::encoder::GoalEncoder;
+use crate::nn::models::mlp::Mlp;
+use crate::nn::models::perception::{Obs, Perception};
 use burn::prelude::*;
 
 #[derive(Module, Debug)]

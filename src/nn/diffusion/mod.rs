@@ -6,6 +6,9 @@
 //! Notation: n ∈ {0..N−1} the diffusion step, β_n, α_n = 1 − β_n, ᾱ_n = Π_{m≤n} α_m,
 //! x_n = √ᾱ_n x_0 + √(1−ᾱ_n) ε, x̂_0 = √(1/ᾱ_n) x_n − √(1/ᾱ_n − 1) ε̂.
 
+pub mod planner;
+pub mod unet;
+
 use crate::nn::config::{PlannerConfig, SamplerKind};
 use crate::nn::rng::gaussian_like;
 use burn::prelude::*;

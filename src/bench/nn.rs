@@ -4,16 +4,15 @@
 //! `--torch`, next to our PyTorch re-implementations (`tools/bench/*.py`) run here at the same
 //! configuration, whose parameter counts are checked against ours.
 
+use crate::data::batch::{dtamp_tensors, lmp_tensors, play_data, sampler_config};
 use crate::data::sampler::{ActionSource, PlayData, Prefetcher, Sampler, SkillTable};
 use crate::data::store::Dataset;
 use crate::nn::config::{NegativeMode, NnConfig, ObsMode, Prediction, SamplerKind};
 use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads, with_cpu_threads};
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
-use crate::nn::lmp::{Lmp, LmpBatch, lmp_trainer};
-use crate::nn::perception::Obs;
+use crate::nn::models::lmp::{Lmp, LmpBatch, lmp_trainer};
+use crate::nn::models::perception::Obs;
 use crate::nn::rng::gaussian_like;
-use crate::sim::env::ROBOT_OBS_DIM;
-use crate::train::pipeline::{dtamp_tensors, lmp_tensors, play_data, sampler_config};
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::prelude::*;
@@ -140,7 +139,7 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
         obs: random_obs(cfg, b, t, device, r),
         actions: gaussian_like([b, t, cfg.lmp.action_dim], device, r).tanh(),
         goal: random_obs(cfg, b, 1, device, r),
-        proprio: cfg.skill_decoder_proprio().then(|| gaussian_like([b, t, ROBOT_OBS_DIM], device, r).tanh()),
+        proprio: cfg.skill_decoder_proprio().then(|| gaussian_like([b, t, cfg.proprio_dim], device, r).tanh()),
     }
 }
 
@@ -352,7 +351,7 @@ fn time_control(
     let mut state = None;
     let mut t = 0usize;
     let [b, _] = frame.batch_time();
-    let proprio = lmp.decoder.uses_proprio().then(|| Tensor::zeros([b, 1, ROBOT_OBS_DIM], &frame.device()));
+    let proprio = lmp.decoder.uses_proprio().then(|| Tensor::zeros([b, 1, lmp.decoder.proprio_dim()], &frame.device()));
     time_ms(steps, || {
         let (_g, z) = dtamp.control(frame, milestone.clone());
         if t.is_multiple_of(window) {
