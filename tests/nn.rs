@@ -2,6 +2,7 @@
 
 use burn::module::Module;
 use burn::prelude::*;
+use dtamp::data::features::ROBOT_FEATURES as ROBOT_OBS_DIM;
 use dtamp::nn::config::{NnConfig, ObsMode, PlannerConfig, Prediction, SamplerKind, UnetConfig};
 use dtamp::nn::device::DeviceSpec;
 use dtamp::nn::diffusion::planner::Planner;
@@ -13,7 +14,6 @@ use dtamp::nn::models::lmp::{Lmp, LmpBatch, lmp_trainer};
 use dtamp::nn::models::perception::{Obs, Perception, spatial_softmax};
 use dtamp::nn::rng::gaussian_like;
 use dtamp::nn::trainer::Trainer;
-use dtamp::sim::env::ROBOT_OBS_DIM;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -84,9 +84,9 @@ fn state_mode_has_identity_perception_and_no_decoder() {
     let d = Dtamp::new(&cfg, &device);
     assert!(d.decoder.is_none());
     assert_eq!(d.actor.perception.num_params(), 0);
-    // Encoder 39 → 512 → 512 → 32.
-    assert_eq!(d.actor.encoder.num_params(), 39 * 512 + 512 + 512 * 512 + 512 + 512 * 32 + 32);
-    let x = gaussian_like([2, 3, 39], &device, &mut rng(0));
+    // Encoder 51 (the state features) → 512 → 512 → 32.
+    assert_eq!(d.actor.encoder.num_params(), 51 * 512 + 512 + 512 * 512 + 512 + 512 * 32 + 32);
+    let x = gaussian_like([2, 3, 51], &device, &mut rng(0));
     assert_eq!(to_vec(d.actor.embed(&Obs::State(x.clone()))), to_vec(x));
 }
 
@@ -617,6 +617,7 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
         actions: Tensor::from_data(TensorData::new(actions, [b, t, cfg.lmp.action_dim]), device),
         goal: Obs::Rgb(frames.narrow(1, t, 1)),
         proprio: cfg.skill_decoder_proprio().then(|| gaussian_like([b, t, ROBOT_OBS_DIM], device, r).tanh()),
+        mask: None,
     }
 }
 
@@ -668,6 +669,37 @@ fn lmp_with_proprioception_learns_and_reads_it() {
     let state = with_proprio(NnConfig::state());
     assert!(!state.skill_decoder_proprio());
     assert_eq!(Lmp::new(&state, &device).num_params(), Lmp::new(&NnConfig::state(), &device).num_params());
+}
+
+#[test]
+fn the_padding_mask_leaves_padded_steps_out_of_the_likelihood() {
+    let device = cpu();
+    let lp = Tensor::<2>::from_data(
+        TensorData::new(vec![-1.0f32, -2.0, -3.0, -4.0, -5.0, -6.0, -7.0, -8.0], [2, 4]),
+        &device,
+    );
+    let mask =
+        Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0], [2, 4]), &device);
+    let masked = to_vec(dtamp::nn::models::lmp::step_nll(lp.clone(), Some(&mask)))[0];
+    assert!((masked - (1.0 + 2.0 + 5.0 + 6.0 + 7.0 + 8.0) / 6.0).abs() < 1e-6, "{masked}");
+    let all = to_vec(dtamp::nn::models::lmp::step_nll(lp, None))[0];
+    assert!((all - 4.5).abs() < 1e-6, "the reference averages every step: {all}");
+    // The batcher builds the mask from the windows' lengths.
+    let mut nn = NnConfig::tiny();
+    nn.obs = ObsMode::State;
+    nn.lmp.mask_padding = true;
+    let d = nn.state_dim;
+    let raw = dtamp::data::sampler::LmpBatch {
+        b: 2,
+        t: 4,
+        obs: vec![0.0; 2 * 4 * d],
+        goal: vec![0.0; 2 * d],
+        actions: vec![0.0; 2 * 4 * 7],
+        proprio: vec![0.0; 2 * 4 * nn.proprio_dim],
+        len: vec![2, 4],
+    };
+    let t = dtamp::data::batch::lmp_tensors(raw, &nn, &device);
+    assert_eq!(to_vec(t.mask.expect("mask_padding")), vec![1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
 }
 
 #[test]

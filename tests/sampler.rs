@@ -1,8 +1,8 @@
 //! Training samplers: Δ bounds, episode limits, padding, skill lookup, determinism, prefetching.
 
 use dtamp::data::augment::AugmentConfig;
+use dtamp::data::features::ROBOT_FEATURES as ROBOT_OBS_DIM;
 use dtamp::data::sampler::{ActionSource, PlayData, Prefetcher, STATE_DIM, Sampler, SamplerConfig, SkillTable};
-use dtamp::sim::env::ROBOT_OBS_DIM;
 use std::sync::Arc;
 
 /// Synthetic play data: episodes of the given lengths; every pixel of frame f is f mod 256, every

@@ -361,6 +361,28 @@ fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
             assert!((a - b).abs() < 1e-5, "window ({f}, {l}): label {a} vs skill_mean {b}");
         }
     }
+    // `dtamp.skill_interval`: Δ is always the skill length, so only windows of that length are
+    // labelled (a ninth of the work), with the same labels, and the sampler asks for nothing else.
+    nn.dtamp.skill_interval = true;
+    let only = label_skills(&lmp, &nn, &data, 7, &opts(&root, None, false)).unwrap();
+    assert_eq!((only.min_len, only.max_len), (hi, hi));
+    assert_eq!(only.z.len() * (hi - lo + 1), table.z.len());
+    assert_eq!(only.get(3, hi), table.get(3, hi));
+    let mut sampler = Sampler::new(Arc::clone(&data), sampler_config(&nn, 4), 0).unwrap();
+    let (_, deltas) = sampler.next_sequences();
+    assert!(deltas.iter().all(|&d| d == hi.min(nn.diffusion.delta_max)), "{deltas:?}");
+}
+
+#[test]
+fn the_warm_up_can_be_a_share_of_the_stage() {
+    let mut nn = dtamp::nn::config::NnConfig::state();
+    assert_eq!(nn.dtamp.warmup(6000), nn.dtamp.warmup_updates, "absent: the configured count");
+    assert!(nn.dtamp.warmup_updates > 6000, "the reference's 50 000 outlasts a CPU stage: the Q term never trains");
+    nn.dtamp.warmup_share = Some(0.05);
+    assert_eq!(nn.dtamp.warmup(6000), 300);
+    assert_eq!(nn.dtamp.warmup(1_000_000), 50_000, "the reference's ratio");
+    nn.dtamp.warmup_share = Some(1.5);
+    assert!(nn.validate().unwrap_err().to_string().contains("warmup_share"));
 }
 
 #[test]

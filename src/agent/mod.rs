@@ -16,13 +16,13 @@ pub mod skill_replay;
 pub mod trivial;
 
 use crate::data::augment::normalize_chw;
+use crate::data::features::{ROBOT_FEATURES, state_features};
 use crate::data::normalize::MinMaxNormalizer;
 use crate::data::sampler::STATE_DIM;
 use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::models::lmp::{DecoderState, SkillAction, SkillDecoder};
 use crate::nn::models::perception::Obs;
-use crate::sim::env::ROBOT_OBS_DIM;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::Rng;
@@ -32,7 +32,8 @@ use rand::Rng;
 pub struct Observation {
     /// Static camera image at the stored dataset size, H × W × 3 (empty for state-only agents).
     pub image: Vec<u8>,
-    /// robot_obs ‖ scene_obs (raw, unnormalised).
+    /// The state features (`data::features`: robot_obs ‖ scene_obs, angles as sin and cos; not
+    /// normalised).
     pub state: [f32; STATE_DIM],
 }
 
@@ -119,9 +120,7 @@ pub fn recorded_observation(ds: &Dataset, mode: ObsMode, frame: usize) -> Result
         }
         ObsMode::State => {
             let low = ds.low(frame)?;
-            for (k, v) in low.robot_obs.iter().chain(&low.scene_obs).enumerate().take(STATE_DIM) {
-                o.state[k] = *v as f32;
-            }
+            o.state = state_features(&low.robot_obs, &low.scene_obs);
         }
     }
     Ok(o)
@@ -149,7 +148,7 @@ pub fn actions_from(v: &[f32], b: usize) -> Vec<[f64; 7]> {
 pub type SkillState = Option<Vec<Vec<f32>>>;
 
 /// What the skill decoder reads at one control step: the (B, 1, …) frames and, with
-/// `lmp.decoder_proprio`, the (B, 1, ROBOT_OBS_DIM) normalised robot_obs.
+/// `lmp.decoder_proprio`, the (B, 1, ROBOT_FEATURES) normalised robot features.
 pub struct DecoderInput {
     pub frames: Obs,
     pub proprio: Option<Tensor<3>>,
@@ -165,11 +164,11 @@ impl DecoderInput {
         obs: &[&Observation],
     ) -> Self {
         let proprio = decoder.uses_proprio().then(|| {
-            let mut v = vec![0.0; obs.len() * ROBOT_OBS_DIM];
-            for (o, out) in obs.iter().zip(v.chunks_mut(ROBOT_OBS_DIM)) {
+            let mut v = vec![0.0; obs.len() * ROBOT_FEATURES];
+            for (o, out) in obs.iter().zip(v.chunks_mut(ROBOT_FEATURES)) {
                 norm.robot_obs_into(&o.state, out);
             }
-            Tensor::from_data(TensorData::new(v, [obs.len(), 1, ROBOT_OBS_DIM]), dev)
+            Tensor::from_data(TensorData::new(v, [obs.len(), 1, ROBOT_FEATURES]), dev)
         });
         DecoderInput { frames: observation_tensor(nn, norm, dev, obs), proprio }
     }

@@ -3,7 +3,7 @@
 //! benchmark measures.
 
 use super::{Agent, AgentTrace, Episode, Observation};
-use crate::sim::env::ROBOT_OBS_DIM;
+use crate::data::features::GRIPPER_COMMAND;
 use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -82,8 +82,7 @@ impl Agent for ZeroAgent {
         if self.grippers.len() <= slot {
             self.grippers.resize(slot + 1, 1.0);
         }
-        // robot_obs[14]: the last gripper command.
-        self.grippers[slot] = if start.state[ROBOT_OBS_DIM - 1] >= 0.0 { 1.0 } else { -1.0 };
+        self.grippers[slot] = if start.state[GRIPPER_COMMAND] >= 0.0 { 1.0 } else { -1.0 };
         Ok(())
     }
 

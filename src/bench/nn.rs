@@ -140,6 +140,7 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
         actions: gaussian_like([b, t, cfg.lmp.action_dim], device, r).tanh(),
         goal: random_obs(cfg, b, 1, device, r),
         proprio: cfg.skill_decoder_proprio().then(|| gaussian_like([b, t, cfg.proprio_dim], device, r).tanh()),
+        mask: None,
     }
 }
 

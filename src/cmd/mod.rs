@@ -46,31 +46,10 @@ pub enum Command {
 #[derive(Args, Debug)]
 pub struct ProbeArgs {
     #[command(flatten)]
-    pub run: RunArgs,
-    /// Planner updates on the frozen milestone codes after the first measurement (0: measure only).
-    #[arg(long, default_value_t = 2000)]
-    pub steps: usize,
-    /// Learning rate of those updates (default: the run's dtamp.lr).
-    #[arg(long)]
-    pub lr: Option<f64>,
-    /// Sequences per update (default: the run's dtamp.batch_size).
-    #[arg(long)]
-    pub batch: Option<usize>,
-    /// Start from a freshly initialised U-Net instead of the run's.
-    #[arg(long)]
-    pub fresh: bool,
-    /// Width (unet.dim) of a fresh U-Net; implies --fresh.
-    #[arg(long)]
-    pub unet_dim: Option<usize>,
-    /// diffusion.latent_scale of a fresh U-Net; implies --fresh.
-    #[arg(long)]
-    pub latent_scale: Option<f64>,
-    /// diffusion.prediction of a fresh U-Net; implies --fresh.
-    #[arg(long, value_enum)]
-    pub prediction: Option<dtamp::nn::config::Prediction>,
-    /// Held-out sequences (validation episodes) measured.
-    #[arg(long, default_value_t = 64)]
-    pub sequences: usize,
+    pub opts: dtamp::train::probe::ProbeOpts,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(Args, Debug)]
@@ -104,64 +83,10 @@ pub struct RunArgs {
 #[derive(Args, Debug)]
 pub struct EvaluateArgs {
     #[command(flatten)]
-    pub run: RunArgs,
-    /// Rollouts per number of tasks (default: eval.rollouts).
-    #[arg(long)]
-    pub rollouts: Option<usize>,
-    /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Option<Vec<usize>>,
-    /// The agent (default: eval.agent; runs of the gcbc and play_lmp methods use their own); the
-    /// trivial agents replay, random and zero need no --run.
-    #[arg(long, value_enum)]
-    pub agent: Option<dtamp::config::AgentKind>,
-    /// The evaluation pairs (default: eval.protocol).
-    #[arg(long, value_enum)]
-    pub protocol: Option<dtamp::config::Protocol>,
-    /// Held-out evaluation: score the run on this dataset's validation pairs (e.g. another play
-    /// seed); a dataset of another scene, controller or image size is refused.
-    #[arg(long, value_name = "DATASET", conflicts_with = "dataset")]
-    pub pairs_from: Option<PathBuf>,
-    /// Planner ablation: the reverse process (default: eval.sampler).
-    #[arg(long, value_enum)]
-    pub sampler: Option<dtamp::config::EvalSampler>,
-    /// Planner ablation: DDIM reverse steps k.
-    #[arg(long)]
-    pub ddim_steps: Option<usize>,
-    /// Planner ablation: minimum-temporal-distance guidance on or off.
-    #[arg(long)]
-    pub guidance: Option<Toggle>,
-    /// Planner ablation: Δ_target / Δ_max of the guidance, in (0, 1] (turns the guidance on).
-    #[arg(long)]
-    pub delta_target: Option<f64>,
-    /// δ: squared milestone distance that counts as reached (default: eval.delta).
-    #[arg(long)]
-    pub delta: Option<f64>,
-    /// τ_lim: steps before a milestone is given up (default: eval.tau_lim).
-    #[arg(long)]
-    pub tau_lim: Option<usize>,
-    /// Skill decoder output → action (default: eval.skill_action).
-    #[arg(long, value_enum)]
-    pub skill_action: Option<dtamp::nn::models::lmp::SkillAction>,
-    /// Robustness: probability of a random action per step (default: the run's sim.random_action_prob).
-    #[arg(long)]
-    pub random_action_prob: Option<f64>,
-    /// Simulator worker threads (default: eval.workers).
-    #[arg(long)]
-    pub workers: Option<usize>,
-    /// Only pairs whose target tasks include this one (e.g. open_drawer).
-    #[arg(long)]
-    pub only_task: Option<String>,
-    /// Pair order of the reference protocol (default: eval.pair_order).
-    #[arg(long, value_enum)]
-    pub pair_order: Option<dtamp::config::PairOrder>,
-}
-
-/// `on` / `off`.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Toggle {
-    On,
-    Off,
+    pub opts: dtamp::eval::EvalOpts,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(Args, Debug)]
@@ -338,22 +263,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(a) => evaluate(&a),
         Command::DumpMilestones(a) => dump_milestones(&a),
         Command::ProbePlanner(a) => {
-            let opts = dtamp::train::probe::ProbeOpts {
-                run: run_dir(&a.run),
-                dataset: a.run.dataset.clone(),
-                out: a.run.out.clone(),
-                steps: a.steps,
-                lr: a.lr,
-                batch: a.batch,
-                fresh: a.fresh,
-                unet_dim: a.unet_dim,
-                latent_scale: a.latent_scale,
-                prediction: a.prediction,
-                sequences: a.sequences,
-                seed: a.run.seed,
-                device: device(&a.run.device)?,
-                show_progress: true,
-            };
+            let opts = dtamp::train::probe::ProbeOpts { device: device(&a.device)?, show_progress: true, ..a.opts };
             print!("{}", dtamp::train::probe::probe_planner(&opts)?.markdown());
             Ok(())
         }
@@ -512,38 +422,13 @@ fn run_dir(a: &RunArgs) -> PathBuf {
 }
 
 fn evaluate(a: &EvaluateArgs) -> Result<()> {
-    let agent = a.agent;
+    let mut opts = a.opts.clone();
     // A trivial agent scores a dataset without any run; every other agent needs one.
-    let run = match (&a.run.run, agent) {
-        (None, Some(k)) if k.is_trivial() => None,
-        _ => Some(run_dir(&a.run)),
-    };
-    let opts = dtamp::eval::EvalOpts {
-        run,
-        out: a.run.out.clone(),
-        dataset: a.run.dataset.clone(),
-        pairs_from: a.pairs_from.clone(),
-        protocol: a.protocol,
-        rollouts: a.rollouts,
-        tasks: a.tasks.clone(),
-        agent,
-        workers: a.workers,
-        only_task: a.only_task.clone(),
-        pair_order: a.pair_order,
-        planner: dtamp::eval::PlannerOverrides {
-            sampler: a.sampler,
-            ddim_steps: a.ddim_steps,
-            guidance: a.guidance.map(|g| g == Toggle::On),
-            delta_target: a.delta_target,
-            delta: a.delta,
-            tau_lim: a.tau_lim,
-            skill_action: a.skill_action,
-        },
-        random_action_prob: a.random_action_prob,
-        seed: a.run.seed,
-        device: device(&a.run.device)?,
-        show_progress: true,
-    };
+    if opts.run.is_none() && !opts.agent.is_some_and(|k| k.is_trivial()) {
+        opts.run = Some(PathBuf::from("runs/default"));
+    }
+    opts.device = device(&a.device)?;
+    opts.show_progress = true;
     dtamp::eval::evaluate(&opts)?;
     Ok(())
 }

@@ -45,6 +45,11 @@ pub fn lmp_tensors(b: super::sampler::LmpBatch, nn: &NnConfig, dev: &Device) -> 
         obs: obs_tensor(b.obs, b.b, b.t, nn, dev),
         actions: Tensor::from_data(TensorData::new(b.actions, [b.b, b.t, 7]), dev),
         goal: obs_tensor(b.goal, b.b, 1, nn, dev),
+        mask: nn.lmp.mask_padding.then(|| {
+            let m: Vec<f32> =
+                b.len.iter().flat_map(|&l| (0..b.t).map(move |i| if i < l { 1.0 } else { 0.0 })).collect();
+            Tensor::from_data(TensorData::new(m, [b.b, b.t]), dev)
+        }),
         proprio: nn
             .skill_decoder_proprio()
             .then(|| Tensor::from_data(TensorData::new(b.proprio, [b.b, b.t, nn.proprio_dim]), dev)),
@@ -83,8 +88,12 @@ pub fn sampler_config(nn: &NnConfig, batch: usize) -> SamplerConfig {
         batch,
         horizon: nn.diffusion.horizon,
         // Δ is the length of the skill that reaches the next milestone, so it cannot exceed the
-        // LMP window (reference: Δ ∈ [8, 16] = the skill lengths).
-        min_interval: 8.min(nn.diffusion.delta_max.min(nn.lmp.window)),
+        // LMP window (reference: Δ ∈ [8, 16] = the skill lengths; `dtamp.skill_interval`: Δ = 16).
+        min_interval: if nn.dtamp.skill_interval {
+            nn.diffusion.delta_max.min(nn.lmp.window)
+        } else {
+            8.min(nn.diffusion.delta_max.min(nn.lmp.window))
+        },
         max_interval: nn.diffusion.delta_max.min(nn.lmp.window),
         lmp_min_len: 8.min(nn.lmp.window),
         lmp_max_len: nn.lmp.window,

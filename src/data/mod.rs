@@ -2,6 +2,7 @@
 
 pub mod augment;
 pub mod batch;
+pub mod features;
 pub mod index;
 pub mod normalize;
 pub mod resize;

@@ -1,7 +1,7 @@
 //! Per-dimension min–max normalisation of state vectors (the state variant's input scaling, fitted
 //! on the training frames and saved with a run).
 
-use crate::sim::env::ROBOT_OBS_DIM;
+use crate::data::features::ROBOT_FEATURES;
 
 /// Per-dimension min–max normalisation of state vectors to [−1, 1] (reference §6), from dataset
 /// statistics. Dimensions that never vary map to 0.
@@ -34,10 +34,10 @@ impl MinMaxNormalizer {
         out
     }
 
-    /// The normalised robot_obs part of a robot_obs ‖ scene_obs state (its first ROBOT_OBS_DIM
-    /// entries, scaled with their own statistics) into `out` (ROBOT_OBS_DIM long).
+    /// The normalised robot part of a state feature vector (its first ROBOT_FEATURES entries,
+    /// scaled with their own statistics) into `out` (ROBOT_FEATURES long).
     pub fn robot_obs_into(&self, state: &[f32], out: &mut [f32]) {
-        self.apply_into(&state[..ROBOT_OBS_DIM], &mut out[..ROBOT_OBS_DIM]);
+        self.apply_into(&state[..ROBOT_FEATURES], &mut out[..ROBOT_FEATURES]);
     }
 
     /// [`apply`](Self::apply) into a caller's buffer (no allocation).

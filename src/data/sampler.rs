@@ -9,8 +9,9 @@
 
 use super::augment::{AugmentConfig, Draw, augment_chw, normalize_chw};
 use super::store::EpisodeData;
+pub use crate::data::features::STATE_DIM;
+use crate::data::features::{ROBOT_FEATURES, state_features};
 use crate::data::normalize::MinMaxNormalizer;
-use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -18,8 +19,6 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::time::{Duration, Instant};
 
-/// Observation dimension of the state mode: robot_obs + scene_obs.
-pub const STATE_DIM: usize = ROBOT_OBS_DIM + SCENE_OBS_DIM;
 /// Dimension of a Play-LMP skill latent z.
 pub const SKILL_DIM: usize = 16;
 
@@ -31,7 +30,7 @@ pub struct PlayData {
     /// All frames' static images, H × W × 3 each, episodes concatenated.
     pub images: Vec<u8>,
     pub rel_actions: Vec<[f32; 7]>,
-    /// robot_obs ‖ scene_obs per frame.
+    /// The state features of every frame (`data::features`: robot_obs ‖ scene_obs, angles as sin, cos).
     pub states: Vec<[f32; STATE_DIM]>,
     /// (first frame, length) of each episode, indices into the arrays above.
     pub episodes: Vec<(usize, usize)>,
@@ -46,16 +45,7 @@ impl PlayData {
             d.episodes.push((d.rel_actions.len(), e.len()));
             d.images.extend_from_slice(&e.rgb_static);
             d.rel_actions.extend(e.rel_actions.iter().map(|a| a.map(|x| x as f32)));
-            d.states.extend(e.robot_obs.iter().zip(&e.scene_obs).map(|(r, s)| {
-                let mut v = [0f32; STATE_DIM];
-                for k in 0..ROBOT_OBS_DIM {
-                    v[k] = r[k] as f32;
-                }
-                for k in 0..SCENE_OBS_DIM {
-                    v[ROBOT_OBS_DIM + k] = s[k] as f32;
-                }
-                v
-            }));
+            d.states.extend(e.robot_obs.iter().zip(&e.scene_obs).map(|(r, s)| state_features(r, s)));
         }
         d
     }
@@ -174,7 +164,7 @@ pub struct LmpBatch {
     pub goal: Vec<f32>,
     /// B × T × 7; padded steps repeat the last action with its 6 motion dims set to 0.
     pub actions: Vec<f32>,
-    /// B × T × ROBOT_OBS_DIM: the min–max-normalised robot_obs of each slot's frame (the skill
+    /// B × T × ROBOT_FEATURES: the min–max-normalised robot features of each slot's frame (the skill
     /// decoder's proprioception, `lmp.decoder_proprio`; cheap, so always filled).
     pub proprio: Vec<f32>,
     pub len: Vec<usize>,
@@ -334,11 +324,11 @@ impl Sampler {
         LmpBatch { b, t: tmax, obs, goal, actions, proprio, len: lens }
     }
 
-    /// The min–max-normalised robot_obs of `frames` (frames × ROBOT_OBS_DIM): what the skill
+    /// The min–max-normalised robot features of `frames` (frames × ROBOT_FEATURES): what the skill
     /// decoder reads beside the image with `lmp.decoder_proprio`.
     pub fn proprioception(&self, frames: &[usize]) -> Vec<f32> {
-        let mut out = vec![0f32; frames.len() * ROBOT_OBS_DIM];
-        for (o, &f) in out.chunks_mut(ROBOT_OBS_DIM).zip(frames) {
+        let mut out = vec![0f32; frames.len() * ROBOT_FEATURES];
+        for (o, &f) in out.chunks_mut(ROBOT_FEATURES).zip(frames) {
             self.state_norm.robot_obs_into(&self.data.states[f], o);
         }
         out

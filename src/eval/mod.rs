@@ -21,36 +21,58 @@ use rollout::{RolloutRecord, RolloutSpec, run_rollouts};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Command-line overrides of `[eval]`.
-#[derive(Debug, Clone)]
+/// What `dtamp evaluate` is asked: the run, the pairs and the overrides of `[eval]` (the command
+/// line's argument struct: its flags are these fields).
+#[derive(Debug, Clone, clap::Args)]
 pub struct EvalOpts {
-    /// The training run (`runs/<name>`); its config names the dataset. The trivial agents (random,
-    /// zero, replay) need none: then the dataset's own configuration is used.
+    /// The training run (default: runs/default); its config names the dataset. The trivial agents
+    /// (random, zero, replay) need none: then the dataset's own configuration is used.
+    #[arg(long)]
     pub run: Option<PathBuf>,
-    /// Report folder (default: `<run>/eval`, or `<run>/eval-<agent>` for other agents; without a
-    /// run `runs/baselines/<dataset>/<agent>`).
+    /// Report folder (default: `<run>/eval`, or `<run>/eval-<agent>…` for other agents and
+    /// variants; without a run `runs/baselines/<dataset>/<agent>`).
+    #[arg(long)]
     pub out: Option<PathBuf>,
     /// Dataset folder (default: the run's `train.dataset`).
+    #[arg(long)]
     pub dataset: Option<PathBuf>,
-    /// Held-out evaluation: score the run on this dataset's validation pairs (checked to come from
-    /// the same scene and controller).
+    /// Held-out evaluation: score the run on this dataset's validation pairs (e.g. another play
+    /// seed); a dataset of another scene, controller or image size is refused.
+    #[arg(long, value_name = "DATASET", conflicts_with = "dataset")]
     pub pairs_from: Option<PathBuf>,
-    /// Overrides `eval.protocol`.
+    /// The evaluation pairs (default: eval.protocol).
+    #[arg(long, value_enum)]
     pub protocol: Option<Protocol>,
+    /// Rollouts per number of tasks (default: eval.rollouts, absent = every window pair).
+    #[arg(long)]
     pub rollouts: Option<usize>,
+    /// Numbers of tasks, e.g. 1,2,3 (default: eval.tasks).
+    #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
+    /// The agent (default: eval.agent; runs of the gcbc and play_lmp methods use their own).
+    #[arg(long, value_enum)]
     pub agent: Option<AgentKind>,
+    /// Simulator worker threads (default: eval.workers).
+    #[arg(long)]
     pub workers: Option<usize>,
-    /// Only pairs whose targets include this task (by name).
+    /// Only pairs whose target tasks include this one (e.g. open_drawer).
+    #[arg(long)]
     pub only_task: Option<String>,
-    /// Overrides `eval.pair_order`.
+    /// Pair order of the reference protocol (default: eval.pair_order).
+    #[arg(long, value_enum)]
     pub pair_order: Option<PairOrder>,
-    /// Planner ablations (`--sampler`, `--ddim-steps`, `--guidance`, `--delta-target`).
+    #[command(flatten)]
     pub planner: PlannerOverrides,
-    /// Overrides the run's `sim.random_action_prob` (the robustness experiment).
+    /// Robustness: probability of a random action per step (default: the run's
+    /// sim.random_action_prob).
+    #[arg(long)]
     pub random_action_prob: Option<f64>,
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Set by the caller (the command line parses `--device`).
+    #[arg(skip = crate::nn::device::DeviceSpec::Cpu.device())]
     pub device: Device,
+    #[arg(skip)]
     pub show_progress: bool,
 }
 
@@ -78,20 +100,40 @@ impl EvalOpts {
     }
 }
 
-/// Command-line overrides of the planner settings at evaluation.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// Overrides of the planner and milestone-following settings at evaluation (flags of `evaluate`).
+#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
 pub struct PlannerOverrides {
+    /// Planner ablation: the reverse process (default: eval.sampler).
+    #[arg(long, value_enum)]
     pub sampler: Option<EvalSampler>,
+    /// Planner ablation: DDIM reverse steps k.
+    #[arg(long)]
     pub ddim_steps: Option<usize>,
+    /// Planner ablation: minimum-temporal-distance guidance on or off.
+    #[arg(long, value_parser = on_off)]
     pub guidance: Option<bool>,
-    /// Sets Δ_target / Δ_max and turns the guidance on (unless `guidance` says off).
+    /// Planner ablation: Δ_target / Δ_max of the guidance, in (0, 1] (turns the guidance on unless
+    /// --guidance says off).
+    #[arg(long)]
     pub delta_target: Option<f64>,
-    /// δ: the squared distance at which a milestone counts as reached (`eval.delta`).
+    /// δ: the squared distance at which a milestone counts as reached (default: eval.delta).
+    #[arg(long)]
     pub delta: Option<f64>,
-    /// τ_lim: steps before a milestone is given up (`eval.tau_lim`).
+    /// τ_lim: steps before a milestone is given up (default: eval.tau_lim).
+    #[arg(long)]
     pub tau_lim: Option<usize>,
-    /// How the skill decoder's output becomes an action (`eval.skill_action`).
+    /// How the skill decoder's output becomes an action (default: eval.skill_action).
+    #[arg(long, value_enum)]
     pub skill_action: Option<SkillAction>,
+}
+
+/// `on` / `off` for a boolean flag.
+fn on_off(s: &str) -> Result<bool, String> {
+    match s {
+        "on" => Ok(true),
+        "off" => Ok(false),
+        _ => Err(format!("{s:?}: expected on or off")),
+    }
 }
 
 /// The run's config with the command line's overrides applied (and validated). Without

@@ -8,11 +8,10 @@
 use crate::agent::milestones::Switch;
 use crate::agent::{Agent, Episode, Observation};
 use crate::config::Config;
+use crate::data::features::state_features;
 use crate::data::resize::Resizer;
-use crate::data::sampler::STATE_DIM;
 use crate::data::store::{Dataset, Pair};
 use crate::nn::device::with_cpu_threads;
-use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 use crate::sim::noise::RandomActions;
 use crate::sim::pool::{EnvFactory, EnvPool, JobError};
 use crate::sim::state::SimState;
@@ -79,14 +78,7 @@ thread_local! {
 /// Fills `obs` from the environment: the state always, the static image (rendered at the render
 /// size, area-resized to `size`) when `size > 0`.
 fn observe(env: &mut Env, size: u32, render_size: u32, obs: &mut Observation) -> Result<(), SimError> {
-    let (r, s) = (env.robot_obs(), env.scene_obs());
-    for k in 0..ROBOT_OBS_DIM {
-        obs.state[k] = r[k] as f32;
-    }
-    for k in 0..SCENE_OBS_DIM {
-        obs.state[ROBOT_OBS_DIM + k] = s[k] as f32;
-    }
-    debug_assert_eq!(ROBOT_OBS_DIM + SCENE_OBS_DIM, STATE_DIM);
+    obs.state = state_features(&env.robot_obs(), &env.scene_obs());
     if size == 0 {
         obs.image.clear();
         return Ok(());

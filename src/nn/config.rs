@@ -43,7 +43,7 @@ pub enum ObsMode {
 }
 
 fn proprio_dim() -> usize {
-    15
+    18
 }
 
 impl ObsMode {
@@ -61,10 +61,10 @@ pub struct NnConfig {
     pub obs: ObsMode,
     /// Square RGB image side (rgb mode).
     pub image_size: usize,
-    /// State vector size (state mode; 15 robot_obs + 24 scene_obs = 39).
+    /// State vector size (state mode: the 51 state features, `data::features`).
     pub state_dim: usize,
-    /// Width of the robot's proprioception (robot_obs, 15), which `lmp.decoder_proprio` feeds the
-    /// skill decoder.
+    /// Width of the robot's proprioception (the 18 robot features), which `lmp.decoder_proprio`
+    /// feeds the skill decoder.
     #[serde(default = "proprio_dim")]
     pub proprio_dim: usize,
     /// D: size of the milestone vector g = [g^a ; g^c]; each encoder half has d = D/2.
@@ -263,6 +263,16 @@ pub struct DtampConfig {
     pub decoder_coeff: f64,
     /// Updates during which the actor is trained by BC only (50 000).
     pub warmup_updates: usize,
+    /// Ours: the BC-only warm-up as this share of the stage's updates (overrides `warmup_updates`;
+    /// the reference's 50 000 of 1 000 000 is 0.05). Absent = `warmup_updates`, which at CPU budgets
+    /// is longer than the whole stage, so the actor's Q term never trains.
+    #[serde(default)]
+    pub warmup_share: Option<f64>,
+    /// Ours: every milestone interval Δ equals the skill length (`lmp.window`, the steps the agent
+    /// runs a skill) instead of the reference's Δ ~ U{8 … 16}; skills are then labelled for that one
+    /// window length only. Absent = false (the reference).
+    #[serde(default)]
+    pub skill_interval: bool,
     pub negatives: NegativeMode,
     /// Whether the goal-conditioned imitation losses (actor, critic) and the diffusion loss train
     /// the milestone encoders (true: the paper's DTAMP). False is the DTAMP−GCIL ablation: those
@@ -273,6 +283,14 @@ pub struct DtampConfig {
 
 fn yes() -> bool {
     true
+}
+
+impl DtampConfig {
+    /// The BC-only warm-up of a stage of `steps` updates: `warmup_share` of them when set, else
+    /// `warmup_updates`.
+    pub fn warmup(&self, steps: usize) -> usize {
+        self.warmup_share.map_or(self.warmup_updates, |s| (s * steps as f64).round() as usize)
+    }
 }
 
 /// Play-LMP skill model (reference §2.8).
@@ -304,6 +322,11 @@ pub struct LmpConfig {
     /// hold robot_obs (see [`NnConfig::skill_decoder_proprio`]).
     #[serde(default)]
     pub decoder_proprio: bool,
+    /// Ours: the decoder's likelihood counts only a window's real steps, not the padding after a
+    /// window shorter than `window` (whose targets — zero motion — teach the skill to stop). Absent =
+    /// false (the reference averages over the padded steps too).
+    #[serde(default)]
+    pub mask_padding: bool,
     /// Logistic mixture components per end-effector dim (10).
     pub n_mixtures: usize,
     /// Bins of the discretised likelihood (code: 10, because of a positional argument; TACO-RL: 256).
@@ -545,6 +568,9 @@ impl NnConfig {
         finite_in("dtamp.grad_clip", t.grad_clip, 0.0, 1e9)?;
         finite_in("dtamp.rl_coeff", t.rl_coeff, 0.0, 1e3)?;
         finite_in("dtamp.diffusion_coeff", t.diffusion_coeff, 0.0, 1e6)?;
+        if let Some(s) = t.warmup_share {
+            finite_in("dtamp.warmup_share", s, 0.0, 1.0)?;
+        }
         finite_in("dtamp.decoder_coeff", t.decoder_coeff, 0.0, 1e6)
     }
 

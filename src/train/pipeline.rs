@@ -320,7 +320,9 @@ pub fn label_skills(
     batch: usize,
     opts: &TrainOpts,
 ) -> Result<SkillTable> {
-    let (lo, hi) = (8.min(nn.lmp.window), nn.lmp.window);
+    // Every window length ℓ ∈ [8, 16] the DTAMP sampler may ask for, or the skill length alone.
+    let hi = nn.lmp.window;
+    let lo = if nn.dtamp.skill_interval { hi } else { 8.min(hi) };
     let mut table = SkillTable::zeros(data.frames(), lo, hi, nn.lmp.skill_dim);
     let windows: Vec<(usize, usize)> = data
         .episodes
@@ -411,6 +413,12 @@ fn train_dtamp(
     metrics: &mut MetricsLog,
 ) -> Result<(Dtamp, StageEnd, Option<f64>)> {
     let steps = opts.steps.unwrap_or(cfg.train.dtamp_steps);
+    // The warm-up as a share of this stage's updates (`dtamp.warmup_share`), else as configured.
+    let nn = &{
+        let mut nn = nn.clone();
+        nn.dtamp.warmup_updates = nn.dtamp.warmup(cfg.train.dtamp_steps);
+        nn
+    };
     let dev = opts.device.clone().autodiff();
     let ckpt_dir = RunDir::new(run_dir).checkpoints(Stage::Dtamp);
     crate::nn::device::manual_seed(opts.seed ^ 0x2);

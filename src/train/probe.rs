@@ -27,30 +27,49 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+/// What `dtamp probe-planner` is asked (the command line's argument struct: its flags are these
+/// fields).
+#[derive(Debug, Clone, clap::Args)]
 pub struct ProbeOpts {
+    /// The training run.
+    #[arg(long, default_value = "runs/default")]
     pub run: PathBuf,
     /// Dataset folder (default: the run's `train.dataset`).
+    #[arg(long)]
     pub dataset: Option<PathBuf>,
     /// Output folder (default: RUN/probe-planner).
+    #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Planner updates after the first measurement (0: measure only).
+    /// Planner updates on the frozen milestone codes after the first measurement (0: measure only).
+    #[arg(long, default_value_t = 2000)]
     pub steps: usize,
     /// Learning rate of those updates (default: the run's `dtamp.lr`).
+    #[arg(long)]
     pub lr: Option<f64>,
     /// Sequences per update (default: the run's `dtamp.batch_size`).
+    #[arg(long)]
     pub batch: Option<usize>,
     /// Start from a freshly initialised U-Net instead of the run's.
+    #[arg(long)]
     pub fresh: bool,
-    /// Width `unet.dim` of that fresh U-Net (default: the run's); implies `fresh`.
+    /// Width `unet.dim` of that fresh U-Net (default: the run's); implies `--fresh`.
+    #[arg(long)]
     pub unet_dim: Option<usize>,
-    /// `diffusion.latent_scale` of that fresh U-Net (default: the run's); implies `fresh`.
+    /// `diffusion.latent_scale` of that fresh U-Net (default: the run's); implies `--fresh`.
+    #[arg(long)]
     pub latent_scale: Option<f64>,
-    /// `diffusion.prediction` of that fresh U-Net (default: the run's); implies `fresh`.
+    /// `diffusion.prediction` of that fresh U-Net (default: the run's); implies `--fresh`.
+    #[arg(long, value_enum)]
     pub prediction: Option<Prediction>,
-    /// Held-out sequences measured.
+    /// Held-out sequences (validation episodes) measured.
+    #[arg(long, default_value_t = 64)]
     pub sequences: usize,
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Set by the caller (the command line parses `--device`).
+    #[arg(skip = crate::nn::device::DeviceSpec::Cpu.device())]
     pub device: Device,
+    #[arg(skip)]
     pub show_progress: bool,
 }
 

@@ -286,6 +286,9 @@ pub struct LmpBatch {
     pub goal: Obs,
     /// (B, T, proprio_dim) normalised robot_obs of the window's frames (`lmp.decoder_proprio`).
     pub proprio: Option<Tensor<3>>,
+    /// (B, T): 1 on a window's real steps, 0 on its padding (`lmp.mask_padding`); `None` = every
+    /// step counts (the reference).
+    pub mask: Option<Tensor<2>>,
 }
 
 #[derive(Debug, Clone)]
@@ -358,11 +361,19 @@ impl Lmp {
         let p = self.proposal.forward(&batch.obs.narrow_time(0, 1), &batch.goal);
         let z = q.rsample(rng);
         let (dist, _) = self.decoder.forward(&batch.obs, batch.proprio.as_ref(), z, None);
-        let nll = self.action_log_prob(&dist, batch.actions.clone()).mean().neg();
+        let nll = step_nll(self.action_log_prob(&dist, batch.actions.clone()), batch.mask.as_ref());
         let rho = self.cfg.kl_balance;
         let kl = q.kl(&p.detach()).mul_scalar(rho) + q.detach().kl(&p).mul_scalar(1.0 - rho);
         let total = nll.clone() + kl.clone().mul_scalar(self.cfg.kl_coeff);
         Ok(LmpLosses { total, nll, kl })
+    }
+}
+
+/// −mean of the (B, T) step log-likelihoods `lp`, over the steps where `mask` is 1 (all without one).
+pub fn step_nll(lp: Tensor<2>, mask: Option<&Tensor<2>>) -> Tensor<1> {
+    match mask {
+        Some(m) => (lp * m.clone()).sum().div(m.clone().sum().clamp_min(1.0)).neg(),
+        None => lp.mean().neg(),
     }
 }
 
