@@ -328,7 +328,9 @@ fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
         x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
         x >> 8
     };
-    for len in [60usize, 45] {
+    // The first episode is long enough for H − 1 = 7 intervals of Δ = 10 (`dtamp.skill_interval`).
+    let first = 80;
+    for len in [first, 45usize] {
         d.episodes.push((d.frames(), len));
         for _ in 0..len {
             d.images.extend((0..s * s * 3).map(|_| (next() % 256) as u8));
@@ -348,7 +350,7 @@ fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
     let table = label_skills(&lmp, &nn, &data, 7, &opts(&root, None, false)).unwrap();
     let sampler = Sampler::new(Arc::clone(&data), sampler_config(&nn, 4), 0).unwrap();
     let (lo, hi) = (8.min(nn.lmp.window), nn.lmp.window);
-    let windows = [(0, lo), (3, hi), (60 + 20, (lo + hi) / 2), (60 + 45 - hi - 1, hi)];
+    let windows = [(0, lo), (3, hi), (first + 20, (lo + hi) / 2), (first + 45 - hi - 1, hi)];
     let (obs, acts) = sampler.lmp_windows(&windows);
     let obs = Obs::Rgb(Tensor::from_data(TensorData::new(obs, [4, hi, 3, s, s]), &dev));
     let z = lmp.skill_mean(&obs, Tensor::from_data(TensorData::new(acts, [4, hi, 7]), &dev));
