@@ -672,6 +672,35 @@ fn lmp_with_proprioception_learns_and_reads_it() {
 }
 
 #[test]
+fn the_mse_decoder_loss_regresses_the_mixture_mean_onto_the_actions() {
+    // `lmp.eef_loss = "mse"`: the reported nll's end-effector term is (μ̄ − a)² / 2σ², and training
+    // on it pulls the mixture mean (the `mean` action rule) onto the recorded actions.
+    let mut cfg = NnConfig::tiny();
+    cfg.lmp.eef_loss = dtamp::nn::config::EefLoss::Mse;
+    let device = train_device();
+    let batch = lmp_batch(&cfg, &device, &mut rng(31));
+    let eef = cfg.lmp.action_dim - 1;
+    let mean_error = |lmp: &Lmp| -> f32 {
+        let z = lmp.skill_mean(&batch.obs, batch.actions.clone());
+        let (dist, _) = lmp.decoder.forward(&batch.obs, None, z, None);
+        to_vec((dist.eef.mean() - batch.actions.clone().narrow(2, 0, eef)).powi_scalar(2).mean())[0]
+    };
+    let mut trainer = lmp_trainer(Lmp::new(&cfg, &device), 1e-8);
+    let before = mean_error(&trainer.model);
+    let mut r = rng(32);
+    let nll: Vec<f64> = (0..60).map(|_| trainer.step(&batch, &mut r).unwrap().get("nll").unwrap()).collect();
+    let after = mean_error(&trainer.model);
+    assert!(after < 0.6 * before, "mixture-mean error {before:.4} → {after:.4}");
+    let sigma = dtamp::nn::config::MSE_SIGMA as f32;
+    assert!(nll[0] as f32 > before / (2.0 * sigma * sigma) * 0.5, "nll {} vs the Gaussian term of {before}", nll[0]);
+    // The reference's likelihood on the same batch is another loss.
+    cfg.lmp.eef_loss = dtamp::nn::config::EefLoss::Dml;
+    let mut dml = lmp_trainer(Lmp::new(&cfg, &device), 1e-8);
+    let first = dml.step(&batch, &mut rng(32)).unwrap().get("nll").unwrap();
+    assert!((first - nll[0]).abs() > 1e-3, "dml {first} and mse {} losses coincide", nll[0]);
+}
+
+#[test]
 fn the_padding_mask_leaves_padded_steps_out_of_the_likelihood() {
     let device = cpu();
     let lp = Tensor::<2>::from_data(

@@ -86,7 +86,7 @@ fn pair_windows(ds: &Dataset, p: &Pair, duration: usize) -> Result<Vec<(usize, u
 
 /// tanh(μ) of q(z | window) for each padded window, padded like the skill labels (slots past ℓ
 /// show the frame after the window with zero eef action and the last gripper command).
-fn recognise(policy: &LmpPolicy, ds: &Dataset, windows: &[(usize, usize)]) -> Result<Vec<Vec<f32>>> {
+pub(crate) fn recognise(policy: &LmpPolicy, ds: &Dataset, windows: &[(usize, usize)]) -> Result<Vec<Vec<f32>>> {
     let t = policy.nn.lmp.window;
     let b = windows.len();
     let mut frames = Vec::with_capacity(b * t);

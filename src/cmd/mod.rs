@@ -41,6 +41,18 @@ pub enum Command {
     Compare(CompareArgs),
     /// Measure a run's milestone planner on held-out sequences (encoders frozen), then train it further.
     ProbePlanner(ProbeArgs),
+    /// Measure a state run's skill model on recorded windows: teacher-forced action error and
+    /// closed-loop TCP error after one skill, beside the recorded commands and holding still.
+    ProbeSkills(ProbeSkillsArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ProbeSkillsArgs {
+    #[command(flatten)]
+    pub opts: dtamp::eval::skill_probe::SkillProbeOpts,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(Args, Debug)]
@@ -265,6 +277,11 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::ProbePlanner(a) => {
             let opts = dtamp::train::probe::ProbeOpts { device: device(&a.device)?, show_progress: true, ..a.opts };
             print!("{}", dtamp::train::probe::probe_planner(&opts)?.markdown());
+            Ok(())
+        }
+        Command::ProbeSkills(a) => {
+            let report = dtamp::eval::skill_probe::probe_skills(&a.opts, &device(&a.device)?)?;
+            print!("{}", report.markdown());
             Ok(())
         }
         Command::Compare(a) => {

@@ -4,7 +4,7 @@
 
 use super::augment::AugmentConfig;
 use super::sampler::{PlayData, STATE_DIM, SamplerConfig};
-use super::store::{Dataset, read_episode};
+use super::store::{Dataset, read_episode_with};
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::dtamp::DtampBatch;
 use crate::nn::models::lmp::LmpBatch;
@@ -15,9 +15,14 @@ use std::path::Path;
 
 /// The frames of the dataset's training episodes (`validation = false`) or validation episodes.
 pub fn play_data(data_dir: &Path, ds: &Dataset, validation: bool) -> Result<PlayData> {
+    play_data_with(data_dir, ds, validation, true)
+}
+
+/// [`play_data`], without the images unless `images` (then `PlayData::image` must not be called).
+fn play_data_with(data_dir: &Path, ds: &Dataset, validation: bool, images: bool) -> Result<PlayData> {
     let mut eps = Vec::new();
     for e in ds.meta.episodes.iter().filter(|e| e.validation == validation) {
-        eps.push(read_episode(data_dir, e.index)?);
+        eps.push(read_episode_with(data_dir, e.index, images)?);
     }
     Ok(PlayData::from_episodes(&eps))
 }
@@ -35,7 +40,8 @@ pub fn open_play_data(data_dir: &Path, nn: &NnConfig, nn_name: &str) -> Result<(
             nn.image_size
         );
     }
-    let data = play_data(data_dir, &ds, false)?;
+    // State-observation networks read no pixels: their training data skips the images.
+    let data = play_data_with(data_dir, &ds, false, nn.obs == ObsMode::Rgb)?;
     Ok((ds, data))
 }
 

@@ -449,6 +449,12 @@ pub fn read_meta(dir: &Path) -> Result<Meta, StoreError> {
 
 /// Reads a whole episode file back (validating schema, sizes and every dataset).
 pub fn read_episode(dir: &Path, index: usize) -> Result<EpisodeData, StoreError> {
+    read_episode_with(dir, index, true)
+}
+
+/// [`read_episode`], reading the camera images only when `images` is set (left empty otherwise:
+/// a state-observation run needs none of the episode's ≈ 25 MB of pixels).
+pub fn read_episode_with(dir: &Path, index: usize, images: bool) -> Result<EpisodeData, StoreError> {
     let path = dir.join(episode_file_name(index));
     let e = h5err(&path);
     let f = hdf5::File::open(&path).map_err(&e)?;
@@ -488,8 +494,8 @@ pub fn read_episode(dir: &Path, index: usize) -> Result<EpisodeData, StoreError>
         seed: attr_u64(&f, "seed", &path)?,
         static_size,
         gripper_size,
-        rgb_static: rs.read_raw::<u8>().map_err(&e)?,
-        rgb_gripper: rg.read_raw::<u8>().map_err(&e)?,
+        rgb_static: if images { rs.read_raw::<u8>().map_err(&e)? } else { Vec::new() },
+        rgb_gripper: if images { rg.read_raw::<u8>().map_err(&e)? } else { Vec::new() },
         robot_obs: ro.iter().map(|r| r.as_slice().try_into().expect("15")).collect(),
         scene_obs: so.iter().map(|r| r.as_slice().try_into().expect("24")).collect(),
         actions: ac.iter().map(|r| r.as_slice().try_into().expect("7")).collect(),

@@ -8,6 +8,7 @@ pub mod compare;
 pub mod dump;
 pub mod report;
 pub mod rollout;
+pub mod skill_probe;
 
 use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder, Protocol, REFERENCE_ROLLOUTS};
 use crate::data::store::{Dataset, Pair};

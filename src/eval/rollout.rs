@@ -150,8 +150,11 @@ fn rollouts(
     show_progress: bool,
 ) -> Result<Vec<RolloutRecord>> {
     let e = &cfg.eval;
-    let images = agent.needs_images() || specs.iter().any(|s| s.keep_frames);
-    let size = if images { ds.meta.static_size } else { 0 };
+    // Rendering costs most of a state agent's rollout: only rollouts whose agent looks at images,
+    // or whose frames are kept for a GIF, render (`size` 0 = no image).
+    let agent_images = agent.needs_images();
+    let images = agent_images || specs.iter().any(|s| s.keep_frames);
+    let size_of = |spec: &RolloutSpec| if agent_images || spec.keep_frames { ds.meta.static_size } else { 0 };
     let render_size = cfg.render.static_size;
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
     let factory: EnvFactory = {
@@ -188,8 +191,9 @@ fn rollouts(
             next += 1;
         }
         if !starting.is_empty() {
-            let jobs: Vec<(SimState, SimState)> = starting.iter().map(|(_, _, s, g)| (s.clone(), g.clone())).collect();
-            let begun = pool.map(jobs, move |env, (start, goal)| {
+            let jobs: Vec<(SimState, SimState, u32)> =
+                starting.iter().map(|(i, _, s, g)| (s.clone(), g.clone(), size_of(&specs[*i]))).collect();
+            let begun = pool.map(jobs, move |env, (start, goal, size)| {
                 let t0 = Instant::now();
                 let mut g = Observation::empty();
                 env.reset_to(&goal)?;
@@ -251,10 +255,10 @@ fn rollouts(
                 a.act_s += share;
                 let obs = std::mem::replace(&mut a.obs, Observation::empty());
                 let act = a.noise.apply(act);
-                (a.state.take().expect("state"), act, Arc::clone(&a.start_info), a.target, obs)
+                (a.state.take().expect("state"), act, Arc::clone(&a.start_info), a.target, obs, size_of(&a.spec))
             })
             .collect();
-        let stepped = pool.map(jobs, move |env, (state, action, start_info, target, mut obs)| {
+        let stepped = pool.map(jobs, move |env, (state, action, start_info, target, mut obs, size)| {
             let t = Instant::now();
             env.reset_to(&state)?;
             env.step(&action)?;

@@ -293,6 +293,20 @@ impl DtampConfig {
     }
 }
 
+/// σ of the fixed-width Gaussian likelihood of `lmp.eef_loss = "mse"`: −log π = (μ̄ − a)² / 2σ².
+pub const MSE_SIGMA: f64 = 0.1;
+
+/// The skill decoder's end-effector loss (`lmp.eef_loss`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EefLoss {
+    /// The reference: the discretised logistic mixture likelihood.
+    #[default]
+    Dml,
+    /// Ours: the mixture mean regressed onto the action (Gaussian likelihood, σ = `MSE_SIGMA`).
+    Mse,
+}
+
 /// Play-LMP skill model (reference §2.8).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -327,6 +341,11 @@ pub struct LmpConfig {
     /// false (the reference averages over the padded steps too).
     #[serde(default)]
     pub mask_padding: bool,
+    /// The end-effector term of the decoder loss: `dml` (the reference: the discretised logistic
+    /// mixture's likelihood) or `mse` (ours: the mixture mean regressed onto the recorded action,
+    /// a Gaussian likelihood of fixed σ = [`MSE_SIGMA`]). Absent = `dml`.
+    #[serde(default)]
+    pub eef_loss: EefLoss,
     /// Logistic mixture components per end-effector dim (10).
     pub n_mixtures: usize,
     /// Bins of the discretised likelihood (code: 10, because of a positional argument; TACO-RL: 256).

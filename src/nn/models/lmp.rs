@@ -3,7 +3,7 @@
 //!
 //! (Design notes: docs/design.md, "Module notes", `nn/models/lmp.rs`.)
 
-use crate::nn::config::{LmpConfig, NnConfig};
+use crate::nn::config::{EefLoss, LmpConfig, MSE_SIGMA, NnConfig};
 use crate::nn::models::dml::Dml;
 use crate::nn::models::encoder::GoalEncoder;
 use crate::nn::models::gru::StackedGru;
@@ -328,13 +328,17 @@ impl Lmp {
         self.recognition.forward(obs, actions).squashed_mean()
     }
 
-    /// (B, T) log π(a_t | o_≤t, z): mean over eef dims of the DML log-likelihood plus the gripper's
-    /// Bernoulli log-likelihood (target 1 iff a_grip == 1).
+    /// (B, T) log π(a_t | o_≤t, z): mean over eef dims of the DML log-likelihood (or, with
+    /// `lmp.eef_loss = "mse"`, of the Gaussian one around the mixture mean, up to a constant) plus
+    /// the gripper's Bernoulli log-likelihood (target 1 iff a_grip == 1).
     pub fn action_log_prob(&self, dist: &ActionDistribution, actions: Tensor<3>) -> Tensor<2> {
         let eef = self.cfg.action_dim - 1;
         let y = actions.clone().narrow(2, 0, eef);
         let grip = actions.narrow(2, eef, 1).equal_elem(1.0).float();
-        let lp_eef = dist.eef.log_prob(y, self.cfg.num_classes, self.cfg.log_scale_min).mean_dim(2);
+        let lp_eef = match self.cfg.eef_loss {
+            EefLoss::Dml => dist.eef.log_prob(y, self.cfg.num_classes, self.cfg.log_scale_min).mean_dim(2),
+            EefLoss::Mse => (dist.eef.mean() - y).powi_scalar(2).mean_dim(2).div_scalar(-2.0 * MSE_SIGMA * MSE_SIGMA),
+        };
         let l = dist.gripper_logit.clone();
         let lp_grip = grip.clone() * log_sigmoid(l.clone()) + (grip.neg().add_scalar(1.0)) * log_sigmoid(l.neg());
         (lp_eef + lp_grip).squeeze_dim(2)
