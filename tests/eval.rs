@@ -225,6 +225,10 @@ fn compare_builds_the_table_from_per_rollout_records() {
         std::fs::write(p.join("report.json"), v.to_string()).unwrap();
         paths.push(p);
     }
+    // The same report twice (here once as its folder, once as its file) is not two seeds.
+    let twice = [paths[0].clone(), paths[0].join("report.json")];
+    let err = dtamp::eval::compare::compare(&twice).unwrap_err().to_string();
+    assert!(err.contains("given twice"), "{err}");
     let methods = dtamp::eval::compare::compare(&paths).unwrap();
     assert_eq!(methods.len(), 2, "the two seeds of run a are one method");
     let a = &methods[0];

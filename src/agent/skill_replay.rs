@@ -16,7 +16,6 @@ use crate::data::sampler::window_slot;
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::ObsMode;
 use crate::nn::models::lmp::SkillAction;
-use crate::nn::models::perception::Obs;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -104,16 +103,7 @@ pub(crate) fn recognise(policy: &LmpPolicy, ds: &Dataset, windows: &[(usize, usi
         }
     }
     let refs: Vec<&Observation> = frames.iter().collect();
-    let obs = match observation_tensor(&policy.nn, &policy.state_norm, &policy.device, &refs) {
-        Obs::Rgb(x) => {
-            let [_, _, c, h, w] = x.dims();
-            Obs::Rgb(x.reshape([b, t, c, h, w]))
-        }
-        Obs::State(x) => {
-            let [_, _, d] = x.dims();
-            Obs::State(x.reshape([b, t, d]))
-        }
-    };
+    let obs = observation_tensor(&policy.nn, &policy.state_norm, &policy.device, &refs).into_sequences(b, t);
     let a = Tensor::from_data(TensorData::new(actions, [b, t, 7]), &policy.device);
     let z = policy.lmp.skill_mean(&obs, a);
     Ok(rows(&to_vec(z)?, b))

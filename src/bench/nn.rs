@@ -470,6 +470,17 @@ fn check_params(what: &str, torch: usize, ours: usize) -> Result<()> {
 /// Runs the benchmark; see [`NnBenchArgs`].
 pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
     let spec: DeviceSpec = args.device.parse()?;
+    spec.check()?;
+    for (flag, v) in
+        [("--updates", args.updates), ("--control-steps", args.control_steps), ("--control-batch", args.control_batch)]
+    {
+        if v == 0 {
+            anyhow::bail!("bench nn {flag} 0: nothing to time (need ≥ 1)");
+        }
+    }
+    if args.ddim_steps.contains(&0) {
+        anyhow::bail!("bench nn --ddim-steps {:?}: every DDIM step count must be ≥ 1", args.ddim_steps);
+    }
     if let Some(n) = args.threads {
         set_cpu_threads(n);
     }

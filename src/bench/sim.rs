@@ -47,6 +47,9 @@ pub struct SimBench {
 
 /// Physics steps/s, control steps/s without rendering, and with both cameras, on one thread.
 pub fn bench_sim(config: &Config, steps: usize) -> Result<SimBench> {
+    if steps == 0 {
+        anyhow::bail!("bench sim --steps 0: nothing to time (need ≥ 1 control step)");
+    }
     let scene = Scene::load(config.render.static_size.max(config.render.gripper_size))?;
 
     let mut data = MjData::new(Arc::clone(&scene.model));

@@ -331,10 +331,14 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
     if a.seeds == 0 {
         anyhow::bail!("--seeds must be ≥ 1");
     }
+    if a.steps == Some(0) {
+        anyhow::bail!("--steps 0: DTAMP would not train (a run without DTAMP networks cannot be evaluated); need ≥ 1");
+    }
     if a.seeds > 1 && a.lmp_from.is_some() {
         anyhow::bail!("--lmp-from borrows one run's stage: it cannot be combined with --seeds {}", a.seeds);
     }
     let spec: dtamp::nn::device::DeviceSpec = a.device.parse()?;
+    spec.check()?;
     cfg.validate("the command line")?;
     dtamp::train::pipeline::nn_config(&cfg)?;
     let opts = TrainOpts {
@@ -430,6 +434,7 @@ fn print_summary(s: &TrainSummary) {
 
 fn device(s: &str) -> Result<burn::prelude::Device> {
     let spec: dtamp::nn::device::DeviceSpec = s.parse()?;
+    spec.check()?;
     Ok(spec.device())
 }
 

@@ -97,7 +97,15 @@ pub fn compare(paths: &[PathBuf]) -> Result<Vec<Method>> {
         bail!("compare needs at least one run or report");
     }
     let mut groups: BTreeMap<String, Vec<(String, ReportLite)>> = BTreeMap::new();
+    let mut seen: Vec<PathBuf> = Vec::new();
     for p in paths {
+        // One report given twice would count as two seeds.
+        let file = report_path(p);
+        let key = file.canonicalize().unwrap_or_else(|_| file.clone());
+        if seen.contains(&key) {
+            bail!("{} is given twice: each run or report counts once (as one seed)", file.display());
+        }
+        seen.push(key);
         let r = load(p)?;
         let run_name = Path::new(strip_seed(&r.run)).file_name().map(|s| s.to_string_lossy().into_owned());
         let label = format!("{} · {}", r.agent, run_name.unwrap_or_else(|| r.run.clone()));

@@ -15,7 +15,6 @@ use crate::agent::{DecoderInput, Observation, SkillState, decode_step, recorded_
 use crate::data::features::state_features;
 use crate::data::store::Dataset;
 use crate::nn::models::lmp::SkillAction;
-use crate::nn::models::perception::Obs;
 use crate::run::load_lmp;
 use crate::sim::env::Env;
 use crate::sim::scene::Scene;
@@ -205,16 +204,7 @@ fn probe_chunk(
     }
     let refs: Vec<&Observation> = frames.iter().collect();
     let input = DecoderInput::new(&p.lmp.decoder, &p.nn, &p.state_norm, &p.device, &refs);
-    let obs = match input.frames {
-        Obs::Rgb(x) => {
-            let [_, _, c, h, w] = x.dims();
-            Obs::Rgb(x.reshape([b, d, c, h, w]))
-        }
-        Obs::State(x) => {
-            let [_, _, k] = x.dims();
-            Obs::State(x.reshape([b, d, k]))
-        }
-    };
+    let obs = input.frames.into_sequences(b, d);
     let proprio = input.proprio.map(|x| {
         let [_, _, k] = x.dims();
         x.reshape([b, d, k])

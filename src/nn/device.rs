@@ -32,7 +32,29 @@ impl std::str::FromStr for DeviceSpec {
     }
 }
 
+#[derive(Debug, thiserror::Error)]
+#[error("--device {spec}: {reason}; use --device cpu")]
+pub struct DeviceUnavailable {
+    spec: String,
+    reason: String,
+}
+
 impl DeviceSpec {
+    /// Checks that libtorch can use the device (a CUDA device that is not there is an error now,
+    /// not a panic in the first tensor operation after the data has been loaded).
+    pub fn check(&self) -> Result<(), DeviceUnavailable> {
+        let DeviceSpec::Cuda(i) = *self else { return Ok(()) };
+        let spec = format!("cuda:{i}");
+        if !tch::Cuda::is_available() {
+            return Err(DeviceUnavailable { spec, reason: "libtorch sees no CUDA device on this machine".into() });
+        }
+        let n = tch::Cuda::device_count();
+        if i as i64 >= n {
+            return Err(DeviceUnavailable { spec, reason: format!("this machine has {n} CUDA device(s)") });
+        }
+        Ok(())
+    }
+
     /// The plain (inference) libtorch device.
     #[allow(deprecated)]
     pub fn device(&self) -> Device {
@@ -96,6 +118,17 @@ mod tests {
         for bad in ["cuda:", "cuda:x", "tpu", ""] {
             let err = bad.parse::<DeviceSpec>().unwrap_err().to_string();
             assert!(err.contains("expected `cpu`"), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_missing_cuda_device_is_a_clear_error() {
+        assert!(DeviceSpec::Cpu.check().is_ok());
+        let far = DeviceSpec::Cuda(64).check().unwrap_err().to_string();
+        assert!(far.starts_with("--device cuda:64: ") && far.ends_with("use --device cpu"), "{far}");
+        if !tch::Cuda::is_available() {
+            let err = DeviceSpec::Cuda(0).check().unwrap_err().to_string();
+            assert!(err.contains("no CUDA device"), "{err}");
         }
     }
 

@@ -37,6 +37,20 @@ impl Obs {
         }
     }
 
+    /// (B·T, 1, …) frames regrouped as B sequences of T frames (B, T, …).
+    pub fn into_sequences(self, b: usize, t: usize) -> Obs {
+        match self {
+            Obs::Rgb(x) => {
+                let [_, _, c, h, w] = x.dims();
+                Obs::Rgb(x.reshape([b, t, c, h, w]))
+            }
+            Obs::State(x) => {
+                let [_, _, d] = x.dims();
+                Obs::State(x.reshape([b, t, d]))
+            }
+        }
+    }
+
     /// The frames `start..start+len` of every sequence.
     pub fn narrow_time(&self, start: usize, len: usize) -> Obs {
         match self {
