@@ -378,6 +378,9 @@ fn skill_labels_equal_the_recognition_posterior_mean_of_each_window() {
 #[test]
 fn the_warm_up_can_be_a_share_of_the_stage() {
     let mut nn = dtamp::nn::config::NnConfig::state();
+    assert_eq!(nn.dtamp.warmup_share, Some(0.25), "the state variant's Q term trains after a quarter of the stage");
+    assert_eq!(nn.dtamp.warmup(4000), 1000);
+    nn.dtamp.warmup_share = None;
     assert_eq!(nn.dtamp.warmup(6000), nn.dtamp.warmup_updates, "absent: the configured count");
     assert!(nn.dtamp.warmup_updates > 6000, "the reference's 50 000 outlasts a CPU stage: the Q term never trains");
     nn.dtamp.warmup_share = Some(0.05);
