@@ -98,6 +98,30 @@ pub fn skills_file(data_dir: &Path, run_name: &str) -> PathBuf {
     data_dir.join(format!("skills-{run_name}.bin"))
 }
 
+/// The run a probe reads, its dataset and where the probe writes: the flags `probe-planner` and
+/// `probe-skills` share.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProbeTarget {
+    /// The training run.
+    #[arg(long, default_value = "runs/default")]
+    pub run: PathBuf,
+    /// Dataset folder (default: the run's `train.dataset`).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Output folder (default: a folder inside the run named after the probe).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+impl ProbeTarget {
+    /// The output folder (`--out`, else RUN/`name`), created before any work.
+    pub fn out_dir(&self, name: &str) -> Result<PathBuf> {
+        let out = self.out.clone().unwrap_or_else(|| self.run.join(name));
+        std::fs::create_dir_all(&out).with_context(|| format!("creating the output folder {}", out.display()))?;
+        Ok(out)
+    }
+}
+
 /// The run's configuration (`config.toml`, written when training starts).
 pub fn run_config(run: &Path) -> Result<Config> {
     let path = RunDir::new(run).config();

@@ -408,12 +408,28 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
     assert!(!s.run_dir.join("reconstructions.png").exists(), "no decoder in state mode");
     evaluate_run(&s, 3);
     assert!(s.run_dir.join("eval/report.json").exists());
+    // The skill probe: one skill decoded teacher-forced and in closed loop on recorded windows of
+    // both splits; re-executing the recorded commands lands where the recording did.
+    let sp = dtamp::eval::skill_probe::probe_skills(
+        &dtamp::eval::skill_probe::SkillProbeOpts {
+            target: dtamp::run::ProbeTarget { run: s.run_dir.clone(), dataset: None, out: None },
+            windows: 4,
+            skill_action: None,
+        },
+        &dtamp::nn::device::DeviceSpec::Cpu.device(),
+    )
+    .unwrap();
+    assert_eq!(sp.splits.iter().map(|p| p.split.as_str()).collect::<Vec<_>>(), ["training", "validation"]);
+    for p in &sp.splits {
+        assert_eq!(p.windows, 4);
+        assert!(p.replay_cm < 0.05, "recorded commands replay to the recorded TCP: {} cm", p.replay_cm);
+        assert!(p.zero_mse > 0.0 && p.teacher_mse.is_finite() && p.closed_cm.is_finite(), "{p:?}");
+    }
+    assert!(s.run_dir.join("probe-skills/skill_probe.md").exists());
     // The planner probe measures the run's planner on validation sequences, then trains it further
     // on the frozen codes: its held-out diffusion loss falls.
     let probe = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
-        run: s.run_dir.clone(),
-        dataset: None,
-        out: None,
+        target: dtamp::run::ProbeTarget { run: s.run_dir.clone(), dataset: None, out: None },
         steps: 150,
         lr: Some(1e-3),
         batch: Some(8),

@@ -1,7 +1,7 @@
 //! `dtamp probe-skills`: which part of a skill model fails — fitting or closed-loop execution.
 //!
-//! For recorded windows [f, f + D) (D = `eval.skill_duration`) of the training and of the
-//! validation episodes, the recognition network's skill z of the window is decoded twice:
+//! For recorded windows [f, f + D) (D = `eval.skill_duration`, at most `lmp.window`) of the training
+//! and validation episodes, the recognition network's skill z of the window is decoded twice:
 //! *teacher-forced* on the recorded frames (the decoder's action error against the recorded
 //! actions, beside the error of always answering 0), and in *closed loop* from the recorded
 //! simulator state of frame f for D steps (the TCP's distance to where the recorded play put it at
@@ -15,7 +15,7 @@ use crate::agent::{DecoderInput, Observation, SkillState, decode_step, recorded_
 use crate::data::features::state_features;
 use crate::data::store::Dataset;
 use crate::nn::models::lmp::SkillAction;
-use crate::run::load_lmp;
+use crate::run::{ProbeTarget, load_lmp};
 use crate::sim::env::Env;
 use crate::sim::scene::Scene;
 use crate::sim::state::SimState;
@@ -31,15 +31,10 @@ use std::sync::Arc;
 /// What `dtamp probe-skills` is asked (the command line's argument struct).
 #[derive(Debug, Clone, clap::Args)]
 pub struct SkillProbeOpts {
-    /// A run with a Play-LMP model.
-    #[arg(long, default_value = "runs/default")]
-    pub run: PathBuf,
-    /// Dataset folder (default: the run's `train.dataset`).
-    #[arg(long)]
-    pub dataset: Option<PathBuf>,
-    /// Output folder for skill_probe.md / skill_probe.json (default: RUN/probe-skills).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
+    /// A run with a Play-LMP model, its dataset, and the output folder for skill_probe.md /
+    /// skill_probe.json (default: RUN/probe-skills).
+    #[command(flatten)]
+    pub target: ProbeTarget,
     /// Windows per split (spread evenly over the split's frames).
     #[arg(long, default_value_t = 200)]
     pub windows: usize,
@@ -109,18 +104,18 @@ pub fn probe_skills(o: &SkillProbeOpts, device: &Device) -> Result<SkillProbeRep
     if o.windows == 0 {
         bail!("--windows 0: the probe needs at least one window per split");
     }
-    let out = o.out.clone().unwrap_or_else(|| o.run.join("probe-skills"));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating the output folder {}", out.display()))?;
-    let (cfg, policy) = load_lmp(&o.run, device)?;
-    let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
+    let out = o.target.out_dir("probe-skills")?;
+    let (cfg, policy) = load_lmp(&o.target.run, device)?;
+    let data_dir = o.target.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
     let ds = Dataset::open(&data_dir).with_context(|| format!("opening the dataset {}", data_dir.display()))?;
     super::check_compatible(&cfg, &ds, "the dataset")?;
-    let d = cfg.eval.skill_duration;
-    if d > policy.nn.lmp.window {
-        bail!("eval.skill_duration = {d} exceeds the skill model's window lmp.window = {}", policy.nn.lmp.window);
-    }
+    // One skill: `eval.skill_duration` steps, at most the windows the skill model was trained on.
+    let d = cfg.eval.skill_duration.min(policy.nn.lmp.window);
     if policy.nn.obs == crate::nn::config::ObsMode::Rgb {
-        bail!("{}: probe-skills runs state-observation skill models only (this run reads images)", o.run.display());
+        bail!(
+            "{}: probe-skills runs state-observation skill models only (this run reads images)",
+            o.target.run.display()
+        );
     }
     let rule = o.skill_action.unwrap_or(cfg.eval.skill_action);
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
@@ -151,7 +146,7 @@ pub fn probe_skills(o: &SkillProbeOpts, device: &Device) -> Result<SkillProbeRep
         });
     }
     let report = SkillProbeReport {
-        run: o.run.display().to_string(),
+        run: o.target.run.display().to_string(),
         dataset: data_dir.display().to_string(),
         skill_duration: d,
         skill_action: rule.name().into(),

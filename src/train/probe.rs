@@ -13,7 +13,7 @@ use crate::nn::config::{NnConfig, PlannerConfig, Prediction};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::normalize_halves;
 use crate::nn::trainer::Trainer;
-use crate::run::{load_dtamp, run_config, run_networks};
+use crate::run::{ProbeTarget, load_dtamp, run_config, run_networks};
 use crate::train::codes::{Codes, delta_tensor, planner_update};
 use crate::util::atomic_write;
 use crate::util::progress_bar;
@@ -31,15 +31,9 @@ use std::sync::Arc;
 /// fields).
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProbeOpts {
-    /// The training run.
-    #[arg(long, default_value = "runs/default")]
-    pub run: PathBuf,
-    /// Dataset folder (default: the run's `train.dataset`).
-    #[arg(long)]
-    pub dataset: Option<PathBuf>,
-    /// Output folder (default: RUN/probe-planner).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
+    /// The run, its dataset and the output folder (default: RUN/probe-planner).
+    #[command(flatten)]
+    pub target: ProbeTarget,
     /// Planner updates on the frozen milestone codes after the first measurement (0: measure only).
     #[arg(long, default_value_t = 2000)]
     pub steps: usize,
@@ -181,14 +175,15 @@ fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> 
 
 /// Runs the probe and writes `report.{md,json}` and `loss.png` into the output folder.
 pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
-    let cfg = run_config(&o.run)?;
+    let cfg = run_config(&o.target.run)?;
+    let out = o.target.out_dir("probe-planner")?;
     if !cfg.train.method.trains_dtamp() {
-        bail!("{}: a {} run has no planner", o.run.display(), cfg.train.method.name());
+        bail!("{}: a {} run has no planner", o.target.run.display(), cfg.train.method.name());
     }
     if o.sequences == 0 {
         bail!("--sequences must be ≥ 1");
     }
-    let (nn, norm) = run_networks(&o.run, &cfg)?;
+    let (nn, norm) = run_networks(&o.target.run, &cfg)?;
     let lr = o.lr.unwrap_or(nn.dtamp.lr);
     if !(lr.is_finite() && lr > 0.0) {
         bail!("--lr {lr}: must be a positive number");
@@ -197,13 +192,13 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     if batch == 0 {
         bail!("--batch must be ≥ 1");
     }
-    let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
+    let data_dir = o.target.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
     let ds = Dataset::open(&data_dir)?;
     let train_data = Arc::new(play_data(&data_dir, &ds, false)?);
     let val_data = Arc::new(play_data(&data_dir, &ds, true)?);
     let sc = |b| crate::data::sampler::SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(&nn, b) };
     let train_dev = o.device.clone().autodiff();
-    let trained = load_dtamp(&o.run, &nn, &train_dev)?;
+    let trained = load_dtamp(&o.target.run, &nn, &train_dev)?;
     let model = trained.valid();
     let mut train_sampler = Sampler::new(Arc::clone(&train_data), sc(batch), o.seed ^ 0x50)
         .context("training episodes")?
@@ -268,7 +263,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         None
     };
     let report = ProbeReport {
-        run: o.run.display().to_string(),
+        run: o.target.run.display().to_string(),
         sequences: o.sequences,
         delta,
         spacing,
@@ -284,8 +279,6 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         prediction: fresh_nn.diffusion.prediction,
         losses,
     };
-    let out = o.out.clone().unwrap_or_else(|| o.run.join("probe-planner"));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     atomic_write(&out.join("report.md"), report.markdown().as_bytes())?;
     atomic_write(&out.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     if !report.losses.is_empty() {
