@@ -226,7 +226,9 @@ fn probe_chunk(
     // Closed loop from each window's recorded state: decoder, recorded commands, still.
     let physics_len = SimState::physics_len_of(ds.meta.sim_state_len);
     let mut envs = Vec::with_capacity(3 * b);
+    let mut executed = Vec::with_capacity(b);
     for &f in starts {
+        executed.push(ds.exec_actions(f, f + d)?);
         let state = SimState::from_flat(&ds.low(f)?.sim_state, physics_len)
             .with_context(|| format!("{}: sim_state of frame {f}", ds.dir.display()))?;
         for _ in 0..3 {
@@ -248,12 +250,11 @@ fn probe_chunk(
         let zs: Vec<&[f32]> = z.iter().map(Vec::as_slice).collect();
         let mut states: Vec<&mut SkillState> = hidden.iter_mut().collect();
         let acts = decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, rule, &mut rng)?;
-        for (i, &f) in starts.iter().enumerate() {
+        for (i, rec) in executed.iter().enumerate() {
             // Holding still keeps the gripper command of the window's first frame.
-            let gripper = ds.low(f)?.exec_action[6];
             envs[3 * i].step(&acts[i])?;
-            envs[3 * i + 1].step(&ds.low(f + t)?.exec_action)?;
-            envs[3 * i + 2].step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper])?;
+            envs[3 * i + 1].step(&rec[t])?;
+            envs[3 * i + 2].step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, rec[0][6]])?;
         }
     }
     for (i, &f) in starts.iter().enumerate() {
