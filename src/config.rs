@@ -214,8 +214,9 @@ impl Method {
 }
 
 /// When the agent moves on to the next milestone.
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum MilestoneRule {
     /// The released code: every skill refresh, jump to the furthest milestone within δ and keep it
     /// as the target; drop the target after τ_lim steps; the goal is never tested.
@@ -223,6 +224,10 @@ pub enum MilestoneRule {
     /// The paper's Algorithm 1: after each step, move past the target once it is within δ or
     /// after τ_lim steps.
     Paper,
+    /// Ours: the code's test at every skill refresh (the furthest milestone within δ, the goal
+    /// excluded), but the agent moves past the reached milestone, as Algorithm 1 does; τ_lim as the
+    /// code. A skill runs its full duration, and a reached milestone costs no more steps.
+    Boundary,
 }
 
 /// Which reverse process plans the milestones at evaluation.

@@ -88,14 +88,14 @@ impl RunDir {
         self.0.join("eval")
     }
 
+    /// The skill labels of the run's LMP stage (`train::skill_file`).
+    pub fn skills(&self) -> PathBuf {
+        self.0.join("skills.bin")
+    }
+
     pub fn reconstructions(&self) -> PathBuf {
         self.0.join("reconstructions.png")
     }
-}
-
-/// Where a run's skill labels are kept: beside the dataset, named by the run.
-pub fn skills_file(data_dir: &Path, run_name: &str) -> PathBuf {
-    data_dir.join(format!("skills-{run_name}.bin"))
 }
 
 /// The run a probe reads, its dataset and where the probe writes: the flags `probe-planner` and

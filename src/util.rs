@@ -1,4 +1,7 @@
-//! What library code writes and reports through: atomic file writes, PNG files and progress bars.
+//! What library code writes and reports through: atomic file writes, folder locks, PNG files and
+//! progress bars.
+
+pub mod lock;
 
 use anyhow::{Context, Result};
 use std::path::Path;

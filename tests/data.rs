@@ -35,7 +35,7 @@ fn episode_round_trip_is_bit_exact() {
     cfg.collect.episode_frames = 120;
     let ep = episode(&cfg, 3, 42);
     assert_eq!(ep.len(), 120);
-    assert_eq!(ep.rgb_static.len(), 120 * 32 * 32 * 3);
+    assert_eq!(ep.rgb_static.len(), 120 * 16 * 16 * 3);
     let dir = temp_dir("roundtrip");
     let path = store::write_episode(&dir, &ep, 1).unwrap();
     assert!(path.ends_with("episode_00003.h5"));

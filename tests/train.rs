@@ -486,8 +486,7 @@ fn every_method_trains_and_evaluates_end_to_end() {
             let ckpt = format!("checkpoints/lmp/step_{:08}/model.bpk", cfg.train.lmp_steps);
             let bytes = |p: &Path| std::fs::read(p).unwrap();
             assert_eq!(bytes(&run.join(&ckpt)), bytes(&src.join(&ckpt)), "the borrowed LMP is the source's");
-            let data = Path::new(&cfg.train.dataset);
-            assert_eq!(bytes(&data.join("skills-dtamp_no_gcil.bin")), bytes(&data.join("skills-dtamp_no_recon.bin")));
+            assert_eq!(bytes(&run.join("skills.bin")), bytes(&src.join("skills.bin")), "the labels come along");
             let record = std::fs::read_to_string(run.join("run.json")).unwrap();
             assert!(record.contains("dtamp_no_recon") && record.contains("\"seed\": 3"), "{record}");
             let lmp_rows = |p: &Path| {

@@ -1,5 +1,6 @@
 //! Milestone bookkeeping of one rollout: which planned milestone g_k the actor targets, when the
-//! skill is refreshed, and when the agent moves on (reference §5, paper Algorithm 1).
+//! skill is refreshed, and when the agent moves on (reference §5, paper Algorithm 1, and ours:
+//! `MilestoneRule::Boundary`).
 //!
 //! Notation: M is the list of remaining milestones (the last one is g_goal), τ the internal
 //! timestep since the target last changed, δ the squared-L2 reach threshold in the 64-d milestone
@@ -121,7 +122,7 @@ impl MilestoneTracker {
     pub fn wants_encoding(&self) -> bool {
         self.list.len() > 1
             && match self.p.rule {
-                MilestoneRule::Code => self.tau.is_multiple_of(self.p.skill_duration),
+                MilestoneRule::Code | MilestoneRule::Boundary => self.tau.is_multiple_of(self.p.skill_duration),
                 MilestoneRule::Paper => self.step > 0,
             }
     }
@@ -151,6 +152,28 @@ impl MilestoneTracker {
                     return true;
                 }
                 false
+            }
+            MilestoneRule::Boundary => {
+                self.refresh = self.tau.is_multiple_of(self.p.skill_duration);
+                if !self.refresh || self.list.len() == 1 {
+                    return false;
+                }
+                let g = g.expect("the boundary rule's reach test needs g(s) at every skill refresh");
+                self.closest = self.closest.min(sq_dist(g, &self.list[0]));
+                let last = self.list.len() - 1;
+                let reached = (0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < delta);
+                if let Some(j) = reached {
+                    // Past the reached milestone: the skill refreshed now aims at the next one.
+                    self.list.drain(..=j);
+                    self.tau = 0;
+                    self.switch(SwitchCause::Reached);
+                } else if self.tau >= self.p.tau_lim {
+                    // Out of time: dropped at this refresh, so the new target gets its skill at once.
+                    self.list.remove(0);
+                    self.tau = 0;
+                    self.switch(SwitchCause::Timeout);
+                }
+                reached.is_some()
             }
             MilestoneRule::Paper => {
                 let first = self.step == 0;
@@ -183,7 +206,7 @@ impl MilestoneTracker {
                 self.list = rest;
                 self.switch(SwitchCause::Reached);
             }
-            MilestoneRule::Paper => self.list = rest,
+            MilestoneRule::Paper | MilestoneRule::Boundary => self.list = rest,
         }
     }
 
@@ -191,7 +214,7 @@ impl MilestoneTracker {
     pub fn replan_len(&self) -> usize {
         match self.p.rule {
             MilestoneRule::Code => (self.list.len() - 1).max(1),
-            MilestoneRule::Paper => self.list.len(),
+            MilestoneRule::Paper | MilestoneRule::Boundary => self.list.len(),
         }
     }
 
@@ -212,6 +235,8 @@ impl MilestoneTracker {
                     self.switch(SwitchCause::Timeout);
                 }
             }
+            // τ_lim is applied by the reach test, at a skill refresh.
+            MilestoneRule::Boundary => {}
             MilestoneRule::Paper => {
                 if self.refresh {
                     self.since_skill = 0;
@@ -307,6 +332,32 @@ mod tests {
         assert_eq!(&r[..2], &[17, 33]);
         assert_eq!(t.switches.last().unwrap().cause, SwitchCause::Timeout);
         assert_eq!(t.remaining().len(), 1);
+    }
+
+    #[test]
+    fn boundary_rule_moves_past_the_furthest_reached_milestone_at_skill_refreshes() {
+        let mut t = MilestoneTracker::new(plan(5), params(MilestoneRule::Boundary));
+        // At the first refresh g(s) is within δ of milestone 1: the agent moves on to milestone 2.
+        assert!(t.wants_encoding());
+        assert!(t.observe(Some(&[1.0, 0.05])));
+        assert_eq!(t.remaining()[0], vec![2.0, 0.0]);
+        assert_eq!(t.switches[0].cause, SwitchCause::Reached);
+        assert_eq!(t.advance(), Some(vec![2.0, 0.0]), "the refreshed skill aims past the reached one");
+        // Between refreshes nothing is tested; the next test comes after a full skill.
+        let r = run(&mut t, 16, &[2.0, 0.0]);
+        assert_eq!(r, vec![16], "reached at the refresh of step 16 (the skill ran its 16 steps)");
+        assert_eq!(t.remaining()[0], vec![3.0, 0.0]);
+        // Far away: two skills on the target (τ_lim = 32 steps), then it is dropped at the refresh
+        // of step 48, whose skill aims at the next milestone (one refresh, not two in a row).
+        let r = run(&mut t, 40, &[100.0, 0.0]);
+        assert_eq!(r, vec![32, 48]);
+        assert_eq!(t.switches.last().unwrap().cause, SwitchCause::Timeout);
+        assert_eq!(t.switches.last().unwrap().step, 48);
+        assert_eq!(t.remaining().len(), 1);
+        // The goal is never tested nor dropped.
+        run(&mut t, 200, &[100.0, 0.0]);
+        assert_eq!(t.remaining().len(), 1);
+        assert!(!t.wants_encoding());
     }
 
     #[test]

@@ -394,15 +394,12 @@ fn train_and_evaluate(cfg: &Config, opts: &TrainOpts) -> Result<(TrainSummary, O
         show_progress: opts.show_progress,
         ..dtamp::eval::EvalOpts::new(s.run_dir.clone(), opts.seed, opts.device.clone())
     };
-    let report = match dtamp::eval::evaluate(&eo) {
-        Ok(r) => Some(r),
-        Err(e) => {
-            eprintln!("warning: the evaluation of {} failed (the trained run is kept): {e:#}", s.run_dir.display());
-            None
-        }
-    };
+    let report = dtamp::eval::evaluate(&eo);
     let secs = t0.elapsed().as_secs_f64();
     s.timing.add(Part::Eval, secs)?;
+    // A run that could not be evaluated is kept, but the command fails.
+    let report =
+        Some(report.with_context(|| format!("{} is trained (kept), but its evaluation failed", s.run_dir.display()))?);
     if let Some(r) = &report {
         println!(
             "evaluation ({secs:.0} s): {}; report in {}",

@@ -468,7 +468,20 @@ pub fn read_episode_with(dir: &Path, index: usize, images: bool) -> Result<Episo
                 message: format!("`{name}` has shape {:?}, expected [{l}, {cols}]", d.shape()),
             });
         }
-        d.read_raw::<f64>().map_err(h5err(&path))
+        let v = d.read_raw::<f64>().map_err(h5err(&path))?;
+        // Non-finite values would poison the normaliser and every network that reads them.
+        match v.iter().position(|x| !x.is_finite()) {
+            Some(i) => Err(StoreError::Invalid {
+                file: path.display().to_string(),
+                message: format!(
+                    "`{name}` frame {} column {} is {} (re-collect this episode)",
+                    i / cols,
+                    i % cols,
+                    v[i]
+                ),
+            }),
+            None => Ok(v),
+        }
     };
     let to_arr = |v: Vec<f64>, n: usize| -> Vec<Vec<f64>> { v.chunks(n).map(|c| c.to_vec()).collect() };
     let ro = to_arr(read_rows("robot_obs", ROBOT_OBS_DIM)?, ROBOT_OBS_DIM);

@@ -10,7 +10,9 @@ pub mod report;
 pub mod rollout;
 pub mod skill_probe;
 
-use crate::config::{AgentKind, Config, EvalConfig, EvalSampler, Method, PairOrder, Protocol, REFERENCE_ROLLOUTS};
+use crate::config::{
+    AgentKind, Config, EvalConfig, EvalSampler, Method, MilestoneRule, PairOrder, Protocol, REFERENCE_ROLLOUTS,
+};
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::{PlannerConfig, SamplerKind};
 use crate::nn::models::lmp::SkillAction;
@@ -123,6 +125,9 @@ pub struct PlannerOverrides {
     /// τ_lim: steps before a milestone is given up (default: eval.tau_lim).
     #[arg(long)]
     pub tau_lim: Option<usize>,
+    /// When the agent moves on to the next milestone (default: eval.milestone_rule).
+    #[arg(long, value_enum)]
+    pub milestone_rule: Option<MilestoneRule>,
     /// How the skill decoder's output becomes an action (default: eval.skill_action).
     #[arg(long, value_enum)]
     pub skill_action: Option<SkillAction>,
@@ -176,6 +181,9 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     }
     if let Some(a) = p.skill_action {
         e.skill_action = a;
+    }
+    if let Some(r) = p.milestone_rule {
+        e.milestone_rule = r;
     }
     if let Some(n) = o.rollouts {
         e.rollouts = Some(n);
@@ -340,6 +348,9 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
     if e.tau_lim != run.tau_lim {
         v.push(format!("τ_lim {}", e.tau_lim));
     }
+    if e.milestone_rule != run.milestone_rule {
+        v.push(format!("{:?} milestone rule", e.milestone_rule).to_lowercase());
+    }
     v.extend(skill_action_variant(e, run));
     v
 }
@@ -487,11 +498,9 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
             default_out(&Path::new("runs/baselines").join(dir_name(&data_dir)), e.agent, method, &variant, p)
         }
     };
-    // The output folder is made (and must be writable) before the rollouts, not after them.
-    std::fs::create_dir_all(&out).with_context(|| format!("creating the report folder {}", out.display()))?;
-    crate::util::atomic_write(&out.join(".writable"), b"")
-        .with_context(|| format!("{} is not writable", out.display()))?;
-    let _ = std::fs::remove_file(out.join(".writable"));
+    // The output folder is made, proven writable and locked before the rollouts, not after them.
+    let _lock = crate::util::lock::FolderLock::acquire(&out, "evaluate")
+        .with_context(|| format!("the report folder {}", out.display()))?;
     println!("evaluating {label} on {} {} pairs from {}", pairs.len(), e.protocol.name(), data_dir.display());
     let t0 = Instant::now();
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, gifs), agent.as_mut(), o.show_progress)?;
@@ -513,6 +522,14 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     report.write(&out)?;
     println!("{}", summary_line(&report));
     println!("report: {}", out.join("report.md").display());
+    if report.sim_errors > 0 {
+        bail!(
+            "{} of {} rollouts were stopped by the simulator (counted as failures in {}; see the warnings above)",
+            report.sim_errors,
+            report.rollouts.len(),
+            out.join("report.md").display()
+        );
+    }
     Ok(report)
 }
 
@@ -598,16 +615,18 @@ pub fn dump_milestones(o: &DumpOpts) -> Result<Vec<PathBuf>> {
     cfg.eval = e.clone();
     let data_dir = o.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
     let ds = Dataset::open(&data_dir)?;
+    check_compatible(&cfg, &ds, "the dataset")?;
     let pairs = select_pairs(&ds, &e, None)?;
     let (_, policy) = crate::run::load_policy(&o.run, &o.device)?;
     if policy.dtamp.decoder.is_none() {
         bail!("{}: a state-mode run has no image decoder to dump milestones with", o.run.display());
     }
+    // The output folder is made (and locked) before the rollouts, not after them.
+    let out = o.out.clone().unwrap_or_else(|| o.run.join("milestones"));
+    let _lock = crate::util::lock::FolderLock::acquire(&out, "dump-milestones")?;
     let label = agent_label(cfg.train.method, e.agent);
     let mut agent = crate::agent::factory::dtamp_agent(policy, &e, o.seed, &label);
     let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, pairs.len()), &mut agent, o.show_progress)?;
-    let out = o.out.clone().unwrap_or_else(|| o.run.join("milestones"));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let size = ds.meta.static_size as usize;
     let mut paths = Vec::new();
     for (i, r) in records.iter().enumerate() {

@@ -19,7 +19,7 @@ use crate::sim::noise::RandomActions;
 use crate::sim::pool::{EnvFactory, EnvPool};
 use crate::sim::tasks::{Door, Predicate, SceneInfo, TASKS, completed_tasks};
 use crate::sim::{Block, Env, Scene, SimError, SimState, TableLink};
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -356,6 +356,8 @@ pub fn collect(
     if dir.join(crate::data::store::META_FILE).exists() {
         bail!("{} already holds a complete dataset; choose another --out or delete it", dir.display());
     }
+    // One writer per dataset folder (the lock creates the folder).
+    let _lock = crate::util::lock::FolderLock::acquire(dir, "collect")?;
     let existing = complete_episodes(dir);
     if !existing.is_empty() && !resume {
         bail!(
@@ -364,9 +366,20 @@ pub fn collect(
             existing.len()
         );
     }
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let n_train = frames.div_ceil(c.episode_frames).max(1);
     let n_episodes = n_train + c.validation_frames.div_ceil(c.episode_frames).max(1);
+    if existing.is_empty() {
+        super::manifest::write(dir, cfg, seed)?;
+    } else {
+        super::manifest::check_resume(dir, cfg, seed)?;
+        if let Some(&e) = existing.iter().find(|&&e| e >= n_episodes) {
+            bail!(
+                "{} holds episode {e}, beyond the {n_episodes} episodes of this config's collection: resume it \
+                 with the config it was started with",
+                dir.display()
+            );
+        }
+    }
     let todo: Vec<usize> = (0..n_episodes).filter(|e| !existing.contains(e)).collect();
 
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
@@ -430,6 +443,27 @@ pub fn collect(
         replaced_workers: pool.replaced(),
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Whether `dir` holds an unfinished collection (episodes or its manifest) to resume; an error for a
+/// folder that holds other files, which a collection would mix with its own.
+pub fn check_unfinished(dir: &Path) -> Result<bool> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(false) };
+    let names: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let ours = |n: &String| {
+        n == super::manifest::MANIFEST_FILE
+            || n == crate::util::lock::LOCK_FILE
+            || n == "dataset.h5.tmp"
+            || (n.starts_with("episode_") && (n.ends_with(".h5") || n.ends_with(".h5.tmp")))
+    };
+    if let Some(other) = names.iter().find(|n| !ours(n)) {
+        bail!(
+            "{}: not a dataset folder (it holds {other:?} and no dataset.h5): point train.dataset at an empty or \
+             missing folder to collect one there",
+            dir.display()
+        );
+    }
+    Ok(names.iter().any(|n| n != crate::util::lock::LOCK_FILE))
 }
 
 /// The seed of episode `e` of a collection with base seed `seed`.

@@ -4,6 +4,7 @@
 //! success, collection, and which skill windows start evaluation pairs.
 
 pub mod collect;
+pub mod manifest;
 pub mod measure;
 pub mod motion;
 pub mod pair_starts;

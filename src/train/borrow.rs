@@ -9,13 +9,13 @@
 
 use super::checkpoint;
 use crate::config::Config;
-use crate::run::{RunDir, Stage, skills_file};
+use crate::run::{RunDir, Stage};
 use crate::util::atomic_write;
 use anyhow::{Context, Result, bail};
 use std::path::Path;
 
 /// Copies the finished LMP checkpoint of run `src` into `run_dir/checkpoints/lmp/`, its skill labels
-/// (`<dataset>/skills-<src>.bin`) to `<dataset>/skills-<run>.bin` and its LMP metrics rows into
+/// (`skills.bin`) into `run_dir` and its LMP metrics rows into
 /// `run_dir/metrics.jsonl` (so the loss curve is complete). Call before the run's metrics log opens.
 pub fn borrow_lmp(src: &Path, run_dir: &Path, cfg: &Config, seed: u64) -> Result<()> {
     check_source(src, cfg, seed)?;
@@ -40,13 +40,11 @@ pub fn borrow_lmp(src: &Path, run_dir: &Path, cfg: &Config, seed: u64) -> Result
         RunDir::new(run_dir).checkpoints(Stage::Lmp).join(ckpt.file_name().expect("a checkpoint folder has a name"));
     copy_dir_atomic(&ckpt, &dest)?;
 
-    let data_dir = Path::new(&cfg.train.dataset);
-    let src_name = src.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let skills = skills_file(data_dir, &src_name);
+    // The labels carry the checkpoint's key, which the copy shares: they are reused unless stale.
+    let skills = RunDir::new(src).skills();
     if skills.exists() {
-        let to = skills_file(data_dir, &cfg.train.run);
         let bytes = std::fs::read(&skills).with_context(|| format!("reading {}", skills.display()))?;
-        atomic_write(&to, &bytes)?;
+        atomic_write(&RunDir::new(run_dir).skills(), &bytes)?;
     } else {
         eprintln!("note: {} is missing: the skills are labelled again from the borrowed LMP", skills.display());
     }

@@ -7,4 +7,5 @@ pub mod metrics;
 pub mod pipeline;
 pub mod probe;
 pub mod record;
+pub mod skill_file;
 pub mod timing;

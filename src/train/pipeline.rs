@@ -21,7 +21,7 @@ use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::{Dtamp, dtamp_trainer};
 use crate::nn::models::lmp::{Lmp, lmp_trainer};
 use crate::nn::trainer::{LossValues, Trainer};
-use crate::run::{RunDir, Stage, skills_file};
+use crate::run::{RunDir, Stage};
 use crate::train::codes::{Codes, planner_update};
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
@@ -103,12 +103,13 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let method = t.method;
     let nn = method.networks(&nn_config(cfg)?);
     let run_dir = opts.out.join(&t.run);
+    // One writer per run folder (the lock creates the folder; taken before any check of its contents).
+    let _lock = crate::util::lock::FolderLock::acquire(&run_dir, "calvin-train")?;
     if opts.resume {
         super::record::check_resume_seed(&run_dir, opts.seed)?;
     } else {
         refuse_trained_run(&run_dir)?;
     }
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     // A borrowed LMP stage is checked and taken first (before the data loads), when the run has none of
     // its own yet (a resumed run may have it).
     let borrowed = match &opts.lmp_from {
@@ -127,8 +128,19 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let t0 = Instant::now();
     let data_dir = PathBuf::from(&t.dataset);
     if !data_dir.join(META_FILE).exists() {
-        let partial =
-            data_dir.exists() && std::fs::read_dir(&data_dir).map(|mut d| d.next().is_some()).unwrap_or(false);
+        // Checked before collecting: a dataset these networks cannot read is not worth an hour.
+        if nn.obs == ObsMode::Rgb && cfg.collect.static_size as usize != nn.image_size {
+            bail!(
+                "collect.static_size = {} but the networks (train.nn = {:?}) expect image_size = {}: set \
+                 [collect] static_size = {} before collecting {}",
+                cfg.collect.static_size,
+                t.nn,
+                nn.image_size,
+                nn.image_size,
+                data_dir.display()
+            );
+        }
+        let partial = crate::play::collect::check_unfinished(&data_dir)?;
         println!(
             "no dataset in {}: collecting {} + {} validation frames",
             data_dir.display(),
@@ -176,16 +188,19 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         timing.set(Part::Lmp, end.seconds)?;
     }
 
-    // 3. Skill labels (stored beside the dataset, reused when present).
+    // 3. Skill labels (stored with the run, keyed by the LMP checkpoint and dataset that made them).
     let t2 = Instant::now();
     let source = match &lmp {
         Some((lmp, _)) if method.trains_dtamp() => {
-            let skills_path = skills_file(&data_dir, &t.run);
-            let skills = match load_skills(&skills_path, data.frames()) {
-                Some(s) if resume_lmp => s,
-                _ => {
+            let skills_path = files.skills();
+            let (step, ckpt) = crate::run::latest_checkpoint(&run_dir, Stage::Lmp)?;
+            let (lo, hi) = label_lengths(&nn);
+            let key = super::skill_file::key(&ckpt, step, &ds.meta, lo, hi)?;
+            let skills = match super::skill_file::load(&skills_path, data.frames(), &key) {
+                Some(s) => s,
+                None => {
                     let s = label_skills(lmp, &nn, &data, t.label_batch, opts)?;
-                    save_skills(&skills_path, &s)?;
+                    super::skill_file::save(&skills_path, &s, &key)?;
                     s
                 }
             };
@@ -313,6 +328,12 @@ fn train_lmp(
 /// windows then only run the bidirectional GRU over gathered embeddings. This equals
 /// [`Lmp::skill_mean`] on [`Sampler::lmp_windows`] (the test checks it) at about 1/(9 · 16) of
 /// the CNN work.
+/// Every window length ℓ ∈ [8, 16] the DTAMP sampler may ask for, or the skill length alone.
+fn label_lengths(nn: &NnConfig) -> (usize, usize) {
+    let hi = nn.lmp.window;
+    (if nn.dtamp.skill_interval { hi } else { 8.min(hi) }, hi)
+}
+
 pub fn label_skills(
     lmp: &Lmp,
     nn: &NnConfig,
@@ -320,9 +341,7 @@ pub fn label_skills(
     batch: usize,
     opts: &TrainOpts,
 ) -> Result<SkillTable> {
-    // Every window length ℓ ∈ [8, 16] the DTAMP sampler may ask for, or the skill length alone.
-    let hi = nn.lmp.window;
-    let lo = if nn.dtamp.skill_interval { hi } else { 8.min(hi) };
+    let (lo, hi) = label_lengths(nn);
     let mut table = SkillTable::zeros(data.frames(), lo, hi, nn.lmp.skill_dim);
     let windows: Vec<(usize, usize)> = data
         .episodes
@@ -369,34 +388,6 @@ pub fn label_skills(
     }
     bar.finish_and_clear();
     Ok(table)
-}
-
-fn save_skills(path: &Path, s: &SkillTable) -> Result<()> {
-    let mut bytes = Vec::with_capacity(24 + s.z.len() * 4);
-    bytes.extend_from_slice(&(s.min_len as u64).to_le_bytes());
-    bytes.extend_from_slice(&(s.max_len as u64).to_le_bytes());
-    bytes.extend_from_slice(&(s.dim as u64).to_le_bytes());
-    for v in &s.z {
-        bytes.extend_from_slice(&v.to_le_bytes());
-    }
-    let tmp = path.with_extension("bin.tmp");
-    std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
-}
-
-fn load_skills(path: &Path, frames: usize) -> Option<SkillTable> {
-    let b = std::fs::read(path).ok()?;
-    let min_len = u64::from_le_bytes(b.get(0..8)?.try_into().ok()?) as usize;
-    let max_len = u64::from_le_bytes(b.get(8..16)?.try_into().ok()?) as usize;
-    let dim = u64::from_le_bytes(b.get(16..24)?.try_into().ok()?) as usize;
-    let z: Vec<f32> = b[24..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-    (max_len >= min_len && z.len() == frames * (max_len - min_len + 1) * dim).then_some(SkillTable {
-        min_len,
-        max_len,
-        dim,
-        z,
-    })
 }
 
 /// The DTAMP stage (GCBC for `Method::Gcbc`: the same networks and batches, behaviour cloning

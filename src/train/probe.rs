@@ -194,6 +194,14 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     }
     let data_dir = o.target.dataset.clone().unwrap_or_else(|| PathBuf::from(&cfg.train.dataset));
     let ds = Dataset::open(&data_dir)?;
+    if nn.obs == crate::nn::config::ObsMode::Rgb && ds.meta.static_size as usize != nn.image_size {
+        bail!(
+            "{}: the dataset stores {} px static images, the run's networks read {} px (image_size)",
+            data_dir.display(),
+            ds.meta.static_size,
+            nn.image_size
+        );
+    }
     let train_data = Arc::new(play_data(&data_dir, &ds, false)?);
     let val_data = Arc::new(play_data(&data_dir, &ds, true)?);
     let sc = |b| crate::data::sampler::SamplerConfig { augment: AugmentConfig::NONE, ..sampler_config(&nn, b) };

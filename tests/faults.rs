@@ -1,0 +1,162 @@
+//! Fault injection: what a user can get wrong or break (a second writer, a killed job's lock, a resume
+//! with another seed or config, a deleted index, non-finite values in the data, networks that cannot
+//! read the images a config would collect) ends in a clear error before any work, or in the exact
+//! result, never in a silently wrong one. Tiny configs; docs/design.md ("Faults") lists every case.
+
+use dtamp::config::{AgentKind, Config};
+use dtamp::data::store::{Dataset, read_episode};
+use dtamp::play::collect::collect;
+use dtamp::train::pipeline::{TrainOpts, calvin_train};
+use dtamp::util::lock::LOCK_FILE;
+use std::path::{Path, PathBuf};
+
+fn tiny() -> Config {
+    Config::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml"))).unwrap()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dtamp-faults-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A lock as a running process holds it (this test process: alive).
+fn held_lock(dir: &Path, what: &str) {
+    std::fs::create_dir_all(dir).unwrap();
+    std::fs::write(dir.join(LOCK_FILE), format!("{} {what}\n", std::process::id())).unwrap();
+}
+
+fn opts(root: &Path) -> TrainOpts {
+    dtamp::nn::device::set_cpu_threads(1);
+    TrainOpts {
+        out: root.join("runs"),
+        seed: 3,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        steps: None,
+        resume: false,
+        lmp_from: None,
+        show_progress: false,
+    }
+}
+
+#[test]
+fn a_second_collector_is_refused_and_a_killed_ones_lock_is_taken_over() {
+    let cfg = tiny();
+    let dir = temp_dir("lock");
+    held_lock(&dir, "collect");
+    let err = collect(&cfg, &dir, 300, 2, 7, false, false).unwrap_err().to_string();
+    assert!(err.contains(&format!("in use by process {} (collect)", std::process::id())), "{err}");
+    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name()).collect();
+    assert_eq!(names, [LOCK_FILE], "nothing was written beside the holder's lock");
+    // A lock whose process is gone (a kill -9) does not block the next collection.
+    std::fs::write(dir.join(LOCK_FILE), "4294967295 collect\n").unwrap();
+    collect(&cfg, &dir, 300, 2, 7, false, false).unwrap();
+    assert!(Dataset::open(&dir).is_ok());
+    assert!(!dir.join(LOCK_FILE).exists(), "released when done");
+}
+
+#[test]
+fn a_resume_with_another_seed_or_config_is_refused_and_a_deleted_index_is_rebuilt_exactly() {
+    let cfg = tiny();
+    let dir = temp_dir("resume");
+    collect(&cfg, &dir, 300, 2, 7, false, false).unwrap();
+    let before = Dataset::open(&dir).unwrap().meta;
+    std::fs::remove_file(dir.join("dataset.h5")).unwrap();
+    let err = collect(&cfg, &dir, 300, 2, 8, true, false).unwrap_err().to_string();
+    assert!(err.contains("seed = 7") && err.contains("has 8"), "{err}");
+    let mut longer = cfg.clone();
+    longer.collect.episode_frames = 150;
+    let err = collect(&longer, &dir, 300, 2, 7, true, false).unwrap_err().to_string();
+    assert!(err.contains("collect.episode_frames = 300"), "{err}");
+    let mut more = cfg.clone();
+    more.collect.validation_frames = 900;
+    let err = collect(&more, &dir, 300, 2, 7, true, false).unwrap_err().to_string();
+    assert!(err.contains("collect.validation_frames"), "{err}");
+    // The same seed and config (another worker count) rebuild the very index that was deleted.
+    collect(&cfg, &dir, 300, 1, 7, true, false).unwrap();
+    let after = Dataset::open(&dir).unwrap().meta;
+    assert_eq!(after.episodes, before.episodes);
+    assert_eq!(after.window_pairs, before.window_pairs);
+    assert_eq!(after.annotations, before.annotations);
+}
+
+#[test]
+fn non_finite_values_in_a_dataset_are_refused_naming_file_dataset_and_frame() {
+    let cfg = tiny();
+    let dir = temp_dir("nan");
+    collect(&cfg, &dir, 300, 2, 7, false, false).unwrap();
+    let file = dir.join("episode_00000.h5");
+    {
+        let f = hdf5::File::open_rw(&file).unwrap();
+        let d = f.dataset("robot_obs").unwrap();
+        let mut v = d.read_raw::<f64>().unwrap();
+        v[5 * 15 + 2] = f64::NAN;
+        d.write_raw(&v).unwrap();
+    }
+    let err = read_episode(&dir, 0).unwrap_err().to_string();
+    assert!(err.contains("episode_00000.h5") && err.contains("`robot_obs` frame 5 column 2 is NaN"), "{err}");
+    let nn = dtamp::nn::config::NnConfig::tiny();
+    let err = dtamp::data::batch::open_play_data(&dir, &nn, "tiny").err().unwrap().to_string();
+    assert!(err.contains("robot_obs") && err.contains("frame 5"), "{err}");
+}
+
+#[test]
+fn a_locked_run_or_report_folder_refuses_a_second_writer_before_any_work() {
+    let mut cfg = tiny();
+    let root = temp_dir("run-lock");
+    cfg.train.dataset = root.join("data").display().to_string();
+    held_lock(&root.join("runs").join(&cfg.train.run), "calvin-train");
+    let err = calvin_train(&cfg, &opts(&root)).err().unwrap().to_string();
+    assert!(err.contains("in use by process") && err.contains("calvin-train"), "{err}");
+    assert!(!root.join("data").exists(), "refused before collecting");
+
+    // An evaluation into a folder another evaluation writes is refused before its rollouts.
+    let data = root.join("data");
+    collect(&cfg, &data, 300, 2, 7, false, false).unwrap();
+    let out = root.join("report");
+    held_lock(&out, "evaluate");
+    let mut eo = dtamp::eval::EvalOpts::new(PathBuf::new(), 0, dtamp::nn::device::DeviceSpec::Cpu.device());
+    eo.run = None;
+    eo.dataset = Some(data);
+    eo.out = Some(out.clone());
+    eo.agent = Some(AgentKind::Random);
+    let err = dtamp::eval::evaluate(&eo).err().unwrap();
+    assert!(format!("{err:#}").contains("in use by process"), "{err:#}");
+    assert!(!out.join("report.json").exists());
+}
+
+#[test]
+fn networks_that_cannot_read_the_configured_images_are_refused_before_collecting() {
+    let mut cfg = tiny();
+    let root = temp_dir("size");
+    cfg.train.dataset = root.join("data").display().to_string();
+    cfg.collect.static_size = 32; // the tiny networks read 16 px
+    let err = calvin_train(&cfg, &opts(&root)).err().unwrap().to_string();
+    assert!(err.contains("collect.static_size = 32") && err.contains("image_size = 16"), "{err}");
+    assert!(!root.join("data").exists());
+    // A dataset path that points at some other folder is not collected into.
+    let mut cfg = tiny();
+    std::fs::create_dir_all(root.join("notes")).unwrap();
+    std::fs::write(root.join("notes/plan.txt"), "mine").unwrap();
+    cfg.train.dataset = root.join("notes").display().to_string();
+    let err = calvin_train(&cfg, &opts(&root)).err().unwrap().to_string();
+    assert!(err.contains("not a dataset folder") && err.contains("plan.txt"), "{err}");
+    assert_eq!(std::fs::read_dir(root.join("notes")).unwrap().count(), 1, "nothing written there");
+}
+
+#[test]
+fn the_tiny_config_trains_and_evaluates_from_the_command_line() {
+    let cwd = temp_dir("cli");
+    std::fs::create_dir_all(&cwd).unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.toml");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dtamp"))
+        .args(["calvin-train", "--config", config])
+        .current_dir(&cwd)
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    assert!(cwd.join("runs/tiny/eval/report.json").exists(), "{text}");
+    assert!(cwd.join("runs/tiny/skills.bin").exists(), "the labels live with the run");
+    assert!(!cwd.join("runs/tiny").join(LOCK_FILE).exists());
+}
