@@ -499,25 +499,32 @@ pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
         None => None,
     };
     let dataset = dataset.as_ref();
-    let mut rows = bench_config(&cpu_cfg, "cpu.toml", &spec, args.updates, &cpu_args, [None; 4], dataset)?;
+    // A config given on the command line is named by its file, and the authors' numbers (measured at
+    // the shipped reduced and paper configs) are not set against it.
+    let label = |p: &Option<PathBuf>, shipped: &str| {
+        p.as_ref().map_or_else(|| shipped.to_string(), |p| p.display().to_string())
+    };
+    let authors = |p: &Option<PathBuf>, theirs: [Option<f64>; 4]| if p.is_some() { [None; 4] } else { theirs };
+    let mut rows =
+        bench_config(&cpu_cfg, &label(&args.config, "cpu.toml"), &spec, args.updates, &cpu_args, [None; 4], dataset)?;
     rows.extend(bench_config(
         &load(&args.reduced_config, NnConfig::reduced)?,
-        "reduced.toml",
+        &label(&args.reduced_config, "reduced.toml"),
         &spec,
         args.updates,
         args,
-        [Some(1180.0), Some(270.0), Some(1800.0), Some(4.3)],
+        authors(&args.reduced_config, [Some(1180.0), Some(270.0), Some(1800.0), Some(4.3)]),
         dataset,
     )?);
     if !args.skip_paper {
         let paper_cfg = load(&args.paper_config, NnConfig::paper)?;
         rows.extend(bench_config(
             &paper_cfg,
-            "paper.toml",
+            &label(&args.paper_config, "paper.toml"),
             &spec,
             args.paper_updates,
             args,
-            [Some(7200.0), Some(4100.0), Some(16000.0), Some(13.5)],
+            authors(&args.paper_config, [Some(7200.0), Some(4100.0), Some(16000.0), Some(13.5)]),
             dataset,
         )?);
     }
