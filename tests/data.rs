@@ -143,8 +143,9 @@ fn collection_replays_and_indexes_correctly() {
     assert!(!ds.meta.annotations.is_empty(), "some tasks were completed");
     assert!(ds.meta.config.contains("episode_frames = 300"));
     // Random frame access from the files equals the all-in-RAM mode.
-    let mut a = vec![0u8; 32 * 32 * 3];
-    let mut b = vec![0u8; 32 * 32 * 3];
+    let px = ds.meta.static_size as usize;
+    let mut a = vec![0u8; px * px * 3];
+    let mut b = vec![0u8; px * px * 3];
     ds.static_image(451, &mut a).unwrap();
     let low = ds.low(451).unwrap();
     ds.load_all().unwrap();

@@ -134,47 +134,33 @@ impl MilestoneTracker {
     pub fn observe(&mut self, g: Option<&[f32]>) -> bool {
         let delta = self.p.delta;
         match self.p.rule {
-            MilestoneRule::Code => {
-                self.refresh = self.tau.is_multiple_of(self.p.skill_duration);
-                if !self.refresh || self.list.len() == 1 {
-                    return false;
-                }
-                let g = g.expect("the code rule's reach test needs g(s) at every skill refresh");
-                self.closest = self.closest.min(sq_dist(g, &self.list[0]));
-                // j* = the furthest milestone within δ, the goal excluded.
-                let last = self.list.len() - 1;
-                let reached = (0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < delta);
-                if let Some(j) = reached {
+            MilestoneRule::Code => match self.refresh_test(g) {
+                Some(Some(j)) => {
                     if j > 0 {
                         self.list.drain(..j);
                         self.switch(SwitchCause::Reached);
                     }
-                    return true;
+                    true
                 }
-                false
-            }
-            MilestoneRule::Boundary => {
-                self.refresh = self.tau.is_multiple_of(self.p.skill_duration);
-                if !self.refresh || self.list.len() == 1 {
-                    return false;
-                }
-                let g = g.expect("the boundary rule's reach test needs g(s) at every skill refresh");
-                self.closest = self.closest.min(sq_dist(g, &self.list[0]));
-                let last = self.list.len() - 1;
-                let reached = (0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < delta);
-                if let Some(j) = reached {
+                _ => false,
+            },
+            MilestoneRule::Boundary => match self.refresh_test(g) {
+                Some(Some(j)) => {
                     // Past the reached milestone: the skill refreshed now aims at the next one.
                     self.list.drain(..=j);
                     self.tau = 0;
                     self.switch(SwitchCause::Reached);
-                } else if self.tau >= self.p.tau_lim {
+                    true
+                }
+                Some(None) if self.tau >= self.p.tau_lim => {
                     // Out of time: dropped at this refresh, so the new target gets its skill at once.
                     self.list.remove(0);
                     self.tau = 0;
                     self.switch(SwitchCause::Timeout);
+                    false
                 }
-                reached.is_some()
-            }
+                _ => false,
+            },
             MilestoneRule::Paper => {
                 let first = self.step == 0;
                 let mut changed = first;
@@ -195,6 +181,20 @@ impl MilestoneTracker {
                 reached
             }
         }
+    }
+
+    /// The reach test of the code and boundary rules, made at a skill refresh (τ a multiple of the
+    /// skill duration) while milestones other than the goal remain: `Some(j*)`, the furthest milestone
+    /// within δ of g (the goal excluded), or `Some(None)`; `None` when no test is due.
+    fn refresh_test(&mut self, g: Option<&[f32]>) -> Option<Option<usize>> {
+        self.refresh = self.tau.is_multiple_of(self.p.skill_duration);
+        if !self.refresh || self.list.len() == 1 {
+            return None;
+        }
+        let g = g.expect("the reach test needs g(s) at every skill refresh");
+        self.closest = self.closest.min(sq_dist(g, &self.list[0]));
+        let last = self.list.len() - 1;
+        Some((0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < self.p.delta))
     }
 
     /// Replaces the milestones after the reached one (DTAMP + Replanning); `rest` ends at g_goal.

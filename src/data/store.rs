@@ -625,6 +625,12 @@ impl Dataset {
     fn image(&self, global: usize, name: &str, size: usize, out: &mut [u8]) -> Result<(), StoreError> {
         let (k, i) = self.locate(global).ok_or_else(|| self.out_of_range(global))?;
         let n = size * size * 3;
+        if out.len() != n {
+            return Err(StoreError::Invalid {
+                file: self.dir.display().to_string(),
+                message: format!("`{name}` frames are {size} px ({n} bytes), the buffer holds {} bytes", out.len()),
+            });
+        }
         if let Some(ram) = &self.ram {
             let src = if name == "rgb_static" { &ram[k].rgb_static } else { &ram[k].rgb_gripper };
             out.copy_from_slice(&src[i * n..(i + 1) * n]);
