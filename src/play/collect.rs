@@ -453,7 +453,7 @@ pub fn check_unfinished(dir: &Path) -> Result<bool> {
     let ours = |n: &String| {
         n == super::manifest::MANIFEST_FILE
             || n == crate::util::lock::LOCK_FILE
-            || n == "dataset.h5.tmp"
+            || *n == format!("{}.tmp", crate::data::store::META_FILE)
             || (n.starts_with("episode_") && (n.ends_with(".h5") || n.ends_with(".h5.tmp")))
     };
     if let Some(other) = names.iter().find(|n| !ours(n)) {

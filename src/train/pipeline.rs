@@ -321,19 +321,19 @@ fn train_lmp(
     Ok((trainer.model, log.finish()))
 }
 
-/// Labels every frame f and length ℓ ∈ [8, 16] (ℓ < L − f) with the recognition network's
-/// posterior mean tanh(μ) of the padded window [f, f + ℓ).
-///
-/// Each frame is embedded by the recognition perception once (in chunks of `batch` frames); the
-/// windows then only run the bidirectional GRU over gathered embeddings. This equals
-/// [`Lmp::skill_mean`] on [`Sampler::lmp_windows`] (the test checks it) at about 1/(9 · 16) of
-/// the CNN work.
 /// Every window length ℓ ∈ [8, 16] the DTAMP sampler may ask for, or the skill length alone.
 fn label_lengths(nn: &NnConfig) -> (usize, usize) {
     let hi = nn.lmp.window;
     (if nn.dtamp.skill_interval { hi } else { 8.min(hi) }, hi)
 }
 
+/// Labels every frame f and length ℓ of `label_lengths` (ℓ < L − f) with the recognition network's
+/// posterior mean tanh(μ) of the padded window [f, f + ℓ).
+///
+/// Each frame is embedded by the recognition perception once (in chunks of `batch` frames); the
+/// windows then only run the bidirectional GRU over gathered embeddings. This equals
+/// [`Lmp::skill_mean`] on [`Sampler::lmp_windows`] (the test checks it) at about 1/(9 · 16) of
+/// the CNN work.
 pub fn label_skills(
     lmp: &Lmp,
     nn: &NnConfig,
