@@ -36,6 +36,7 @@ fn opts(root: &Path) -> TrainOpts {
         resume: false,
         lmp_from: None,
         show_progress: false,
+        check_dataset: None,
     }
 }
 
@@ -159,4 +160,20 @@ fn the_tiny_config_trains_and_evaluates_from_the_command_line() {
     assert!(cwd.join("runs/tiny/eval/report.json").exists(), "{text}");
     assert!(cwd.join("runs/tiny/skills.bin").exists(), "the labels live with the run");
     assert!(!cwd.join("runs/tiny").join(LOCK_FILE).exists());
+}
+
+#[test]
+fn an_evaluation_without_pairs_in_the_dataset_is_refused_before_training() {
+    let mut cfg = tiny();
+    let root = temp_dir("nopairs");
+    cfg.train.dataset = root.join("data").display().to_string();
+    // No skill window starts with the hand 5 m from its task: the validation play has no window pair.
+    cfg.collect.pair_min_dist = 5.0;
+    let o = TrainOpts { check_dataset: Some(dtamp::eval::check_closing_pairs), ..opts(&root) };
+    let err = format!("{:#}", calvin_train(&cfg, &o).unwrap_err());
+    assert!(err.contains("checked before training") && err.contains("no pair with exactly 1 task"), "{err}");
+    let run = root.join("runs").join(&cfg.train.run);
+    assert!(!run.join("checkpoints").exists() && !run.join("metrics.jsonl").exists(), "no stage trained");
+    // Without the check (a library caller that evaluates elsewhere) the same run trains.
+    assert!(calvin_train(&cfg, &opts(&root)).is_ok());
 }

@@ -42,6 +42,7 @@ fn opts(root: &Path, steps: Option<usize>, resume: bool) -> TrainOpts {
         resume,
         lmp_from: None,
         show_progress: false,
+        check_dataset: None,
     }
 }
 

@@ -26,6 +26,7 @@ fn every_loss_term_decreases() {
         resume: false,
         lmp_from: None,
         show_progress: false,
+        check_dataset: None,
     };
     let s = calvin_train(&cfg, &opts).unwrap();
     let m = metrics::read(&s.run_dir.join("metrics.jsonl")).unwrap();

@@ -349,6 +349,7 @@ fn calvin_train(a: &TrainArgs) -> Result<()> {
         resume: a.resume,
         lmp_from: a.lmp_from.clone(),
         show_progress: true,
+        check_dataset: cfg.train.evaluate.then_some(dtamp::eval::check_closing_pairs as _),
     };
     if a.seeds == 1 {
         train_and_evaluate(&cfg, &opts)?;

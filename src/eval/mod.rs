@@ -278,6 +278,12 @@ pub fn select_pairs(ds: &Dataset, e: &EvalConfig, only_task: Option<&str>) -> Re
     Ok(out)
 }
 
+/// The check `calvin-train` runs before training when it will evaluate: the run's `[eval]` finds its
+/// pairs in the dataset (the same selection the closing evaluation makes).
+pub fn check_closing_pairs(cfg: &Config, ds: &Dataset) -> Result<()> {
+    select_pairs(ds, &cfg.eval, None).map(|_| ()).context("train.evaluate = true: the closing evaluation's pairs")
+}
+
 /// Refuses a dataset whose states or images a run (or this build) cannot use, naming the
 /// difference: another scene, another controller, another image size or state layout.
 pub fn check_compatible(run_cfg: &Config, ds: &Dataset, what: &str) -> Result<()> {

@@ -171,6 +171,12 @@ pub struct DiffusionConfig {
     /// error of that output; sampling converts an x̂_0 output to ε̂, so every sampler works with both.
     #[serde(default)]
     pub prediction: Prediction,
+    /// Goal-padded sequences for the planner-only stage (ours; the reference: false). Each training
+    /// sequence keeps k ~ U{1 … H−1} of its Δ-intervals and repeats its frame k in rows k … H−1, so
+    /// the planner learns plans that reach a near goal in a few milestones and then hold it — the
+    /// shape of an evaluation pair's recorded milestones — instead of always spanning (H−1)·Δ steps.
+    #[serde(default)]
+    pub goal_padding: bool,
 }
 
 /// The network's target in the diffusion loss (`diffusion.prediction`).

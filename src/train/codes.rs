@@ -5,7 +5,7 @@
 use crate::agent::to_vec;
 use crate::data::batch::obs_tensor;
 use crate::data::sampler::Sampler;
-use crate::nn::config::NnConfig;
+use crate::nn::config::{DiffusionConfig, NnConfig};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::Dtamp;
 use crate::nn::trainer::Trainer;
@@ -52,23 +52,60 @@ pub fn delta_tensor(delta: &[usize], delta_max: usize, device: &Device) -> Tenso
     Tensor::from_data(TensorData::new(v, [delta.len()]), device)
 }
 
+/// Goal padding (`diffusion.goal_padding`): each sequence of `h` frames in `frames` (B × h) keeps
+/// its first k + 1 frames, k ~ U{1 … h−1}, and repeats frame k in the rows after it.
+pub fn pad_to_goal(frames: &mut [usize], h: usize, rng: &mut impl Rng) {
+    for seq in frames.chunks_mut(h) {
+        let k = rng.random_range(1..h);
+        let goal = seq[k];
+        seq[k..].fill(goal);
+    }
+}
+
 /// One planner-only update on the next batch of `sampler`'s sequences, their codes looked up in
 /// `codes`; returns the diffusion loss (an error names a non-finite one before any weight moves).
 pub fn planner_update(
     trainer: &mut Trainer<Planner>,
     codes: &Codes,
     sampler: &mut Sampler,
-    delta_max: usize,
+    diffusion: &DiffusionConfig,
     rng: &mut impl Rng,
     device: &Device,
 ) -> Result<f64> {
-    let (frames, deltas) = sampler.next_sequences();
-    let g = codes.gather(&frames, trainer.model.horizon(), device);
-    let loss = trainer.model.loss(g, Some(delta_tensor(&deltas, delta_max, device)), rng)?;
+    let (mut frames, deltas) = sampler.next_sequences();
+    let h = trainer.model.horizon();
+    if diffusion.goal_padding {
+        pad_to_goal(&mut frames, h, rng);
+    }
+    let g = codes.gather(&frames, h, device);
+    let loss = trainer.model.loss(g, Some(delta_tensor(&deltas, diffusion.delta_max, device)), rng)?;
     let v = loss.clone().into_scalar::<f32>() as f64;
     if !v.is_finite() {
         bail!("planner update {}: the diffusion loss is {v}", trainer.updates);
     }
     trainer.apply(loss);
     Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pad_to_goal;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn goal_padding_keeps_a_prefix_and_repeats_its_last_frame() {
+        let h = 16;
+        let mut frames: Vec<usize> = (0..64 * h).collect();
+        pad_to_goal(&mut frames, h, &mut ChaCha8Rng::seed_from_u64(3));
+        let mut kept = std::collections::BTreeSet::new();
+        for (i, seq) in frames.chunks(h).enumerate() {
+            let k = seq.iter().position(|&f| f == seq[h - 1]).unwrap();
+            assert!(k >= 1, "sequence {i} kept no interval: {seq:?}");
+            assert!(seq[..=k].iter().enumerate().all(|(j, &f)| f == i * h + j), "prefix changed: {seq:?}");
+            assert!(seq[k..].iter().all(|&f| f == i * h + k), "rows after k are not frame k: {seq:?}");
+            kept.insert(k);
+        }
+        assert!(kept.len() > 8, "k is not spread over 1 … H−1: {kept:?}");
+    }
 }

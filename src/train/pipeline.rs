@@ -14,7 +14,7 @@ use crate::config::{Config, Method};
 use crate::data::augment::AugmentConfig;
 use crate::data::batch::{dtamp_tensors, lmp_tensors, obs_tensor, open_play_data, sampler_config};
 use crate::data::sampler::{ActionSource, PlayData, Prefetcher, Sampler, SamplerConfig, SkillTable};
-use crate::data::store::META_FILE;
+use crate::data::store::{Dataset, META_FILE};
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::device::with_cpu_threads;
 use crate::nn::diffusion::planner::Planner;
@@ -46,6 +46,9 @@ pub struct TrainOpts {
     /// instead of training it ([`crate::train::borrow`]).
     pub lmp_from: Option<PathBuf>,
     pub show_progress: bool,
+    /// Run on the dataset before any training (after collecting it when it was missing): the command
+    /// layer checks there what the closing evaluation will need, so a bad `[eval]` fails in seconds.
+    pub check_dataset: Option<fn(&Config, &Dataset) -> Result<()>>,
 }
 
 /// What a finished run reports.
@@ -158,6 +161,9 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         )?;
     }
     let (ds, data) = open_play_data(&data_dir, &nn, &t.nn)?;
+    if let Some(check) = opts.check_dataset {
+        check(cfg, &ds).context("checked before training")?;
+    }
     if ds.meta.seed != cfg.collect.seed {
         eprintln!(
             "warning: {}: collected with play seed {}, not collect.seed = {}; runs compared with one another need the same dataset",
@@ -492,7 +498,7 @@ fn train_planner(
     let codes = Codes::encode(&encoders, nn, &sampler, data.frames(), &opts.device)?;
     for step in start..t.planner_steps {
         let mut rng = step_rng(opts.seed, 5, step);
-        let v = planner_update(&mut trainer, &codes, &mut sampler, nn.diffusion.delta_max, &mut rng, &dev)
+        let v = planner_update(&mut trainer, &codes, &mut sampler, &nn.diffusion, &mut rng, &dev)
             .context("planner stage")?;
         log.record(step, &LossValues(vec![("total", v)]), &[], t, metrics)?;
         if log.checkpoint_due(step, t) {

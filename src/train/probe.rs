@@ -248,14 +248,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
         let mut window = 0.0;
         for step in 0..o.steps {
-            let v = planner_update(
-                &mut trainer,
-                &train_codes,
-                &mut train_sampler,
-                nn.diffusion.delta_max,
-                &mut rng,
-                &train_dev,
-            )?;
+            let v =
+                planner_update(&mut trainer, &train_codes, &mut train_sampler, &nn.diffusion, &mut rng, &train_dev)?;
             window += v;
             if (step + 1) % 50 == 0 || step + 1 == o.steps {
                 let n = (step % 50 + 1) as f64;
