@@ -50,6 +50,9 @@ pub enum AgentKind {
     /// A diagnostic of actor + skill decoder: the milestones are the pair's recorded frames every
     /// `skill_duration` steps (a perfect plan), followed like a planned one.
     DtampRecorded,
+    /// A control for the planner: the H − 1 milestones lie on the straight line from g_0 to g_goal
+    /// (each half renormalised), followed like a planned one. A planner worth its cost beats it.
+    DtampStraight,
     /// Re-executes the pair's recorded actions: a check of the harness itself, and the open-loop
     /// baseline of the robustness experiment (a plan replayed without feedback).
     Replay,
@@ -75,6 +78,7 @@ impl AgentKind {
             AgentKind::DtampReplan => "dtamp_replan",
             AgentKind::DtampNoPlanner => "dtamp_no_planner",
             AgentKind::DtampRecorded => "dtamp_recorded",
+            AgentKind::DtampStraight => "dtamp_straight",
             AgentKind::Replay => "replay",
             AgentKind::Gcbc => "gcbc",
             AgentKind::PlayLmp => "play_lmp",
@@ -84,11 +88,12 @@ impl AgentKind {
         }
     }
 
-    pub const ALL: [AgentKind; 10] = [
+    pub const ALL: [AgentKind; 11] = [
         AgentKind::Dtamp,
         AgentKind::DtampReplan,
         AgentKind::DtampNoPlanner,
         AgentKind::DtampRecorded,
+        AgentKind::DtampStraight,
         AgentKind::Replay,
         AgentKind::Gcbc,
         AgentKind::PlayLmp,

@@ -62,6 +62,7 @@ pub fn make_agent(s: &Setup) -> Result<Built> {
         | AgentKind::DtampReplan
         | AgentKind::DtampNoPlanner
         | AgentKind::DtampRecorded
+        | AgentKind::DtampStraight
         | AgentKind::Gcbc => {
             let run = needs_run()?;
             let (run_cfg, policy) = crate::run::load_policy(run, s.device)?;
@@ -91,6 +92,7 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) 
     let mode = match e.agent {
         AgentKind::DtampReplan => PlanMode::Replan,
         AgentKind::DtampRecorded => PlanMode::Recorded,
+        AgentKind::DtampStraight => PlanMode::Straight,
         AgentKind::DtampNoPlanner | AgentKind::Gcbc => PlanMode::None,
         AgentKind::Dtamp
         | AgentKind::Replay

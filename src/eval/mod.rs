@@ -385,6 +385,7 @@ pub fn agent_label(method: Method, kind: AgentKind) -> String {
         AgentKind::DtampReplan => format!("{base} + Replanning"),
         AgentKind::DtampNoPlanner => format!("{base} without planner"),
         AgentKind::DtampRecorded => format!("{base} with recorded milestones"),
+        AgentKind::DtampStraight => format!("{base} with straight-line milestones"),
     }
 }
 
