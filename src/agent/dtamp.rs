@@ -140,6 +140,16 @@ impl DtampAgent {
         Ok(v.chunks(h * d).map(|p| rows(p, h)).collect())
     }
 
+    /// The straight-line control's (B, H−1) milestones between each (g_0, g_goal) pair.
+    fn straight(&self, g0: &[Vec<f32>], goal: &[Vec<f32>]) -> Result<Vec<Vec<Vec<f32>>>> {
+        let (b, d) = (g0.len(), g0[0].len());
+        let (h, dev) = (self.policy.nn.diffusion.horizon, &self.policy.device);
+        let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, d]), dev);
+        let line = crate::nn::dtamp::straight_line(t(g0), t(goal), h, self.policy.nn.half_dim());
+        let v = to_vec(line.reshape([b * (h - 1), d]))?;
+        Ok(v.chunks((h - 1) * d).map(|p| rows(p, h - 1)).collect())
+    }
+
     /// Makes the initial plans of slots that have none yet, in one batch.
     fn plan_pending(&mut self, slots: &[usize]) -> Result<()> {
         let pending: Vec<usize> =
@@ -160,10 +170,7 @@ impl DtampAgent {
         let plans = match self.mode {
             PlanMode::None => gg.iter().map(|g| vec![g.clone()]).collect(),
             PlanMode::Once | PlanMode::Replan => self.plan(&g0, &gg)?,
-            PlanMode::Straight => {
-                let (h, d) = (self.policy.nn.diffusion.horizon, self.policy.nn.half_dim());
-                g0.iter().zip(&gg).map(|(a, b)| straight_line(a, b, h, d)).collect()
-            }
+            PlanMode::Straight => self.straight(&g0, &gg)?,
             PlanMode::Recorded => {
                 let frames: Vec<&Observation> =
                     pending.iter().flat_map(|&s| &self.slots[s].as_ref().expect("active slot").recorded).collect();
@@ -191,22 +198,6 @@ impl DtampAgent {
         }
         Ok(())
     }
-}
-
-/// Rows g_1 … g_{h−1} of the straight line from `a` to `b` (the last is `b`), each `d`-sized half
-/// L2-renormalised.
-fn straight_line(a: &[f32], b: &[f32], h: usize, d: usize) -> Vec<Vec<f32>> {
-    (1..h)
-        .map(|k| {
-            let w = k as f32 / (h - 1) as f32;
-            let mut row: Vec<f32> = a.iter().zip(b).map(|(x, y)| x + w * (y - x)).collect();
-            for half in row.chunks_mut(d) {
-                let n = half.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-                half.iter_mut().for_each(|v| *v /= n);
-            }
-            row
-        })
-        .collect()
 }
 
 fn tracker(a: &mut DtampAgent, s: usize) -> &mut MilestoneTracker {
@@ -335,25 +326,5 @@ impl Agent for DtampAgent {
             }
             None => AgentTrace::default(),
         }
-    }
-}
-
-#[cfg(test)]
-mod straight_tests {
-    use super::straight_line;
-
-    #[test]
-    fn the_straight_line_plan_ends_at_the_goal_with_unit_halves() {
-        let (a, b) = (vec![1.0, 0.0, 0.0, 1.0], vec![0.0, 1.0, 1.0, 0.0]);
-        let plan = straight_line(&a, &b, 5, 2);
-        assert_eq!(plan.len(), 4);
-        assert!(plan[3].iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6), "{:?}", plan[3]);
-        for row in &plan {
-            for half in row.chunks(2) {
-                assert!((half.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-5, "{row:?}");
-            }
-        }
-        // Halfway, each half points midway between its endpoints.
-        assert!((plan[1][0] - plan[1][1]).abs() < 1e-6 && plan[1][0] > 0.7, "{:?}", plan[1]);
     }
 }

@@ -230,6 +230,16 @@ impl Dtamp {
     }
 }
 
+/// Rows 1 … h−1 (B, h−1, D) of the straight line from g_0 to g_goal (each (B, D)) in h points,
+/// each half renormalised: the last row is g_goal. The planner's control (agent and probe).
+pub fn straight_line(g0: Tensor<2>, g_goal: Tensor<2>, h: usize, half_dim: usize) -> Tensor<3> {
+    let device = g0.device();
+    let u: Vec<f32> = (1..h).map(|k| k as f32 / (h - 1) as f32).collect();
+    let u = Tensor::<3>::from_data(TensorData::new(u, [1, h - 1, 1]), &device);
+    let (a, b) = (g0.unsqueeze_dim::<3>(1), g_goal.unsqueeze_dim::<3>(1));
+    normalize_halves(a.clone() + (b - a) * u, half_dim)
+}
+
 /// Each d-sized half of the last dimension L2-normalised.
 pub fn normalize_halves(x: Tensor<3>, d: usize) -> Tensor<3> {
     let a = l2_normalize(x.clone().narrow(2, 0, d));
@@ -287,5 +297,29 @@ impl Trainer<Dtamp> {
         let values = finite_values(&[("bc", bc.clone()), ("total", bc.clone())])?;
         self.apply(bc);
         Ok(values)
+    }
+}
+
+#[cfg(test)]
+mod straight_tests {
+    use super::straight_line;
+    use burn::prelude::*;
+
+    #[test]
+    fn the_straight_line_plan_ends_at_the_goal_with_unit_halves() {
+        let dev = Device::default();
+        let a = Tensor::<2>::from_data(TensorData::new(vec![1f32, 0.0, 0.0, 1.0], [1, 4]), &dev);
+        let b = Tensor::<2>::from_data(TensorData::new(vec![0f32, 1.0, 1.0, 0.0], [1, 4]), &dev);
+        let plan: Vec<f32> = straight_line(a, b, 5, 2).into_data().to_vec().unwrap();
+        assert_eq!(plan.len(), 4 * 4);
+        let rows: Vec<&[f32]> = plan.chunks(4).collect();
+        assert!(rows[3].iter().zip([0.0, 1.0, 1.0, 0.0]).all(|(x, y)| (x - y).abs() < 1e-6), "{:?}", rows[3]);
+        for row in &rows {
+            for half in row.chunks(2) {
+                assert!((half.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-5, "{row:?}");
+            }
+        }
+        // Halfway, each half points midway between its endpoints.
+        assert!((rows[1][0] - rows[1][1]).abs() < 1e-6 && rows[1][0] > 0.7, "{:?}", rows[1]);
     }
 }

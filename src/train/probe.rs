@@ -162,13 +162,10 @@ fn measure(
 /// The straight line from g_0 to g_{H−1}, each half renormalised.
 fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> {
     let [b, h, d] = set.g.dims();
-    let device = set.g.device();
-    let g0 = set.g.clone().narrow(1, 0, 1);
-    let g1 = set.g.clone().narrow(1, h - 1, 1);
-    let u: Vec<f32> = (1..h - 1).map(|k| k as f32 / (h - 1) as f32).collect();
-    let u = Tensor::<3>::from_data(TensorData::new(u, [1, h - 2, 1]), &device);
-    let line = g0.clone() + (g1 - g0) * u;
-    let plan = to_vec(normalize_halves(line, nn.half_dim()).reshape([b * (h - 2), d]))?;
+    let g0 = set.g.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
+    let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
+    let line = crate::nn::dtamp::straight_line(g0, g1, h, nn.half_dim()).narrow(1, 0, h - 2);
+    let plan = to_vec(line.reshape([b * (h - 2), d]))?;
     let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
     Ok(PlanStats { diffusion_loss: f64::NAN, aligned, nearest, within_delta })
 }
