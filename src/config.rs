@@ -53,6 +53,9 @@ pub enum AgentKind {
     /// A control for the planner: the H − 1 milestones lie on the straight line from g_0 to g_goal
     /// (each half renormalised), followed like a planned one. A planner worth its cost beats it.
     DtampStraight,
+    /// Receding-horizon re-planning (ours): a fresh plan from g(s_t) to g_goal at every skill
+    /// refresh, the actor aiming at its first milestone; the plan is never followed stale.
+    DtampReceding,
     /// Re-executes the pair's recorded actions: a check of the harness itself, and the open-loop
     /// baseline of the robustness experiment (a plan replayed without feedback).
     Replay,
@@ -79,6 +82,7 @@ impl AgentKind {
             AgentKind::DtampNoPlanner => "dtamp_no_planner",
             AgentKind::DtampRecorded => "dtamp_recorded",
             AgentKind::DtampStraight => "dtamp_straight",
+            AgentKind::DtampReceding => "dtamp_receding",
             AgentKind::Replay => "replay",
             AgentKind::Gcbc => "gcbc",
             AgentKind::PlayLmp => "play_lmp",
@@ -88,12 +92,13 @@ impl AgentKind {
         }
     }
 
-    pub const ALL: [AgentKind; 11] = [
+    pub const ALL: [AgentKind; 12] = [
         AgentKind::Dtamp,
         AgentKind::DtampReplan,
         AgentKind::DtampNoPlanner,
         AgentKind::DtampRecorded,
         AgentKind::DtampStraight,
+        AgentKind::DtampReceding,
         AgentKind::Replay,
         AgentKind::Gcbc,
         AgentKind::PlayLmp,

@@ -176,4 +176,19 @@ fn an_evaluation_without_pairs_in_the_dataset_is_refused_before_training() {
     assert!(!run.join("checkpoints").exists() && !run.join("metrics.jsonl").exists(), "no stage trained");
     // Without the check (a library caller that evaluates elsewhere) the same run trains.
     assert!(calvin_train(&cfg, &opts(&root)).is_ok());
+
+    // Resumed under other networks (here the planner's data scale), the run is refused before any
+    // stage loads, naming the table that differs; under its own nn.toml it resumes.
+    let changed = root.join("nn-changed.toml");
+    let text = dtamp::nn::config::TINY_TOML;
+    assert!(!text.contains("latent_scale = 2.0"));
+    std::fs::write(&changed, text.replace("[diffusion]", "[diffusion]\nlatent_scale = 2.0")).unwrap();
+    let mut other = cfg.clone();
+    other.train.nn = changed.display().to_string();
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let resume = TrainOpts { resume: true, ..opts(&root) };
+    let err = format!("{:#}", calvin_train(&other, &resume).unwrap_err());
+    assert!(err.contains("--resume with other networks") && err.contains("[diffusion]"), "{err}");
+    assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(), metrics, "nothing written");
+    assert!(calvin_train(&cfg, &resume).is_ok());
 }

@@ -38,6 +38,9 @@ pub enum PlanMode {
     /// A control instead of the planner: H − 1 milestones on the straight line from g_0 to g_goal,
     /// each half renormalised (the last is g_goal).
     Straight,
+    /// Receding horizon (ours): at every skill refresh after the first step a fresh plan from g(s_t)
+    /// to g_goal replaces the milestones, and the refreshed skill aims at its first one.
+    Receding,
 }
 
 /// The trained networks the agent needs (inference copies, no autodiff).
@@ -169,7 +172,7 @@ impl DtampAgent {
         let gg = self.encode(&goals.iter().collect::<Vec<_>>())?;
         let plans = match self.mode {
             PlanMode::None => gg.iter().map(|g| vec![g.clone()]).collect(),
-            PlanMode::Once | PlanMode::Replan => self.plan(&g0, &gg)?,
+            PlanMode::Once | PlanMode::Replan | PlanMode::Receding => self.plan(&g0, &gg)?,
             PlanMode::Straight => self.straight(&g0, &gg)?,
             PlanMode::Recorded => {
                 let frames: Vec<&Observation> =
@@ -254,12 +257,21 @@ impl Agent for DtampAgent {
         let mut reached = Vec::new();
         for (i, &s) in slots.iter().enumerate() {
             let gi = want.iter().position(|&w| w == i).map(|k| g[k].as_slice());
-            if tracker(self, s).observe(gi) && self.mode == PlanMode::Replan {
-                reached.push((i, gi.expect("a reach was tested on g(s)").to_vec()));
+            let first = tracker(self, s).step() == 0;
+            let hit = tracker(self, s).observe(gi);
+            let again = match self.mode {
+                PlanMode::Replan => hit,
+                // Every refresh re-plans, except the first step's (planned from s_0 just now).
+                PlanMode::Receding => gi.is_some() && !first && tracker(self, s).refreshing(),
+                _ => false,
+            };
+            if again {
+                reached.push((i, gi.expect("a re-plan starts from a tested g(s)").to_vec()));
             }
         }
 
-        // 2. DTAMP + Replanning: the rest of the milestones from g(s) to g_goal.
+        // 2. DTAMP + Replanning: the rest of the milestones from g(s) to g_goal (receding horizon:
+        // a whole fresh plan).
         if !reached.is_empty() {
             let t0 = Instant::now();
             let g0: Vec<Vec<f32>> = reached.iter().map(|(_, g)| g.clone()).collect();
@@ -268,9 +280,14 @@ impl Agent for DtampAgent {
             let plans = self.plan(&g0, &gg)?;
             let share = t0.elapsed().as_secs_f64() / reached.len() as f64;
             for ((i, _), plan) in reached.iter().zip(plans) {
+                let receding = self.mode == PlanMode::Receding;
                 let t = tracker(self, slots[*i]);
-                let n = t.replan_len();
-                t.replan(subsample(&plan, n));
+                if receding {
+                    t.restart(plan);
+                } else {
+                    let n = t.replan_len();
+                    t.replan(subsample(&plan, n));
+                }
                 let x = self.slots[slots[*i]].as_mut().expect("slot");
                 x.trace.plan_s += share;
                 x.trace.plans += 1;

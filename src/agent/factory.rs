@@ -63,6 +63,7 @@ pub fn make_agent(s: &Setup) -> Result<Built> {
         | AgentKind::DtampNoPlanner
         | AgentKind::DtampRecorded
         | AgentKind::DtampStraight
+        | AgentKind::DtampReceding
         | AgentKind::Gcbc => {
             let run = needs_run()?;
             let (run_cfg, policy) = crate::run::load_policy(run, s.device)?;
@@ -93,6 +94,7 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) 
         AgentKind::DtampReplan => PlanMode::Replan,
         AgentKind::DtampRecorded => PlanMode::Recorded,
         AgentKind::DtampStraight => PlanMode::Straight,
+        AgentKind::DtampReceding => PlanMode::Receding,
         AgentKind::DtampNoPlanner | AgentKind::Gcbc => PlanMode::None,
         AgentKind::Dtamp
         | AgentKind::Replay

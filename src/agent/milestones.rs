@@ -210,6 +210,27 @@ impl MilestoneTracker {
         }
     }
 
+    /// Replaces every milestone by a fresh plan from the current state (receding horizon), called
+    /// between the reach test and `advance` of a refresh step: the refreshed skill aims at
+    /// `plan[0]`, and τ starts again, so τ_lim never fires on a plan that is renewed each skill.
+    pub fn restart(&mut self, plan: Vec<Vec<f32>>) {
+        assert!(!plan.is_empty());
+        self.list = plan;
+        self.n_prev = self.list.len();
+        self.tau = 0;
+        self.closest = f32::INFINITY;
+    }
+
+    /// Whether the step just observed refreshes the skill.
+    pub fn refreshing(&self) -> bool {
+        self.refresh
+    }
+
+    /// Environment steps observed so far.
+    pub fn step(&self) -> usize {
+        self.step
+    }
+
     /// How many milestones a re-plan after the reach just observed must produce.
     pub fn replan_len(&self) -> usize {
         match self.p.rule {
@@ -358,6 +379,30 @@ mod tests {
         run(&mut t, 200, &[100.0, 0.0]);
         assert_eq!(t.remaining().len(), 1);
         assert!(!t.wants_encoding());
+    }
+
+    #[test]
+    fn restart_replaces_the_plan_and_keeps_the_target_alive() {
+        let mut t = MilestoneTracker::new(plan(5), params(MilestoneRule::Boundary));
+        let far = [100.0, 0.0];
+        // A fresh plan at every refresh (receding horizon): the refreshed skill aims at its first
+        // milestone, and since τ restarts, τ_lim never drops a target.
+        for k in 0..6 {
+            let want = t.wants_encoding();
+            assert!(want, "a reach test is due at every refresh");
+            t.observe(Some(&far));
+            assert!(t.refreshing());
+            let fresh: Vec<Vec<f32>> = (0..4).map(|j| vec![10.0 * k as f32 + j as f32, 1.0]).collect();
+            t.restart(fresh.clone());
+            assert_eq!(t.advance(), Some(fresh[0].clone()));
+            for _ in 1..16 {
+                assert!(!t.wants_encoding());
+                t.observe(None);
+                assert_eq!(t.advance(), None);
+            }
+        }
+        assert_eq!(t.step(), 96);
+        assert!(t.switches.is_empty(), "no milestone timed out: {:?}", t.switches);
     }
 
     #[test]

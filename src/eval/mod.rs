@@ -386,6 +386,7 @@ pub fn agent_label(method: Method, kind: AgentKind) -> String {
         AgentKind::DtampNoPlanner => format!("{base} without planner"),
         AgentKind::DtampRecorded => format!("{base} with recorded milestones"),
         AgentKind::DtampStraight => format!("{base} with straight-line milestones"),
+        AgentKind::DtampReceding => format!("{base} + receding-horizon replanning"),
     }
 }
 

@@ -310,7 +310,7 @@ mod straight_tests {
         let dev = Device::default();
         let a = Tensor::<2>::from_data(TensorData::new(vec![1f32, 0.0, 0.0, 1.0], [1, 4]), &dev);
         let b = Tensor::<2>::from_data(TensorData::new(vec![0f32, 1.0, 1.0, 0.0], [1, 4]), &dev);
-        let plan: Vec<f32> = straight_line(a, b, 5, 2).into_data().to_vec().unwrap();
+        let plan: Vec<f32> = straight_line(a, b, 5, 2).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(plan.len(), 4 * 4);
         let rows: Vec<&[f32]> = plan.chunks(4).collect();
         assert!(rows[3].iter().zip([0.0, 1.0, 1.0, 0.0]).all(|(x, y)| (x - y).abs() < 1e-6), "{:?}", rows[3]);

@@ -110,6 +110,7 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     let _lock = crate::util::lock::FolderLock::acquire(&run_dir, "calvin-train")?;
     if opts.resume {
         super::record::check_resume_seed(&run_dir, opts.seed)?;
+        check_resume_networks(&run_dir, cfg)?;
     } else {
         refuse_trained_run(&run_dir)?;
     }
@@ -251,6 +252,26 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
         wait_fraction: timing.wait_fraction,
         timing,
     })
+}
+
+/// Refuses `--resume` under other networks than the run's own `nn.toml` (a changed planner scale or
+/// learning rate would otherwise continue the checkpoints under another meaning, silently).
+fn check_resume_networks(run_dir: &Path, cfg: &Config) -> Result<()> {
+    let path = RunDir::new(run_dir).nn_config();
+    let Ok(theirs) = std::fs::read_to_string(&path) else { return Ok(()) };
+    let differing = super::borrow::differing_tables(&theirs, &nn_config_text(cfg)?)
+        .with_context(|| format!("parsing {}", path.display()))?;
+    if !differing.is_empty() {
+        bail!(
+            "{}: --resume with other networks than the run was trained with (train.nn = {:?} differs in [{}]); \
+             resume with `train.nn = {:?}`, or start a new run",
+            path.display(),
+            cfg.train.nn,
+            differing.join("], ["),
+            path.display().to_string()
+        );
+    }
+    Ok(())
 }
 
 /// A fresh (non-`--resume`) run must not start over in a folder that holds checkpoints: its first
