@@ -192,3 +192,50 @@ fn an_evaluation_without_pairs_in_the_dataset_is_refused_before_training() {
     assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(), metrics, "nothing written");
     assert!(calvin_train(&cfg, &resume).is_ok());
 }
+
+#[test]
+fn an_evaluation_whose_rollout_the_simulator_stops_keeps_its_report_and_fails() {
+    let cfg = tiny();
+    let dir = temp_dir("diverge");
+    collect(&cfg, &dir, 300, 2, 7, false, false).unwrap();
+    // The first evaluation pair starts from a physically impossible (finite) state: every physics
+    // entry of its start frame's sim_state at 1e9, so the first step diverges.
+    let mut e = cfg.eval.clone();
+    e.tasks = vec![1];
+    e.rollouts = Some(2);
+    let ds = Dataset::open(&dir).unwrap();
+    let pairs = dtamp::eval::select_pairs(&ds, &e, None).unwrap();
+    assert_eq!(pairs.len(), 2);
+    let (k, i) = ds.locate(pairs[0].start).unwrap();
+    let file = dir.join(dtamp::data::store::episode_file_name(ds.meta.episodes[k].index));
+    let physics = dtamp::sim::state::SimState::physics_len_of(ds.meta.sim_state_len);
+    drop(ds);
+    {
+        let f = hdf5::File::open_rw(&file).unwrap();
+        let d = f.dataset("sim_state").unwrap();
+        let len = d.shape()[1];
+        let mut v = d.read_raw::<f64>().unwrap();
+        v[i * len..i * len + physics].iter_mut().for_each(|x| *x = 1e9);
+        d.write_raw(&v).unwrap();
+    }
+    let out = dir.join("report");
+    let mut eo = dtamp::eval::EvalOpts::new(PathBuf::new(), 0, dtamp::nn::device::DeviceSpec::Cpu.device());
+    eo.run = None;
+    eo.dataset = Some(dir.clone());
+    eo.out = Some(out.clone());
+    eo.agent = Some(AgentKind::Random);
+    eo.rollouts = Some(2);
+    eo.tasks = Some(vec![1]);
+    let err = format!("{:#}", dtamp::eval::evaluate(&eo).unwrap_err());
+    assert!(err.contains("1 of 2 rollouts were stopped by the simulator"), "{err}");
+    // The report of both rollouts was written first: the failed one counts as a failure.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["sim_errors"], 1, "{report}");
+    let rollouts = report["rollouts"].as_array().unwrap();
+    assert_eq!(rollouts.len(), 2);
+    let failed: Vec<_> = rollouts.iter().filter(|r| !r["error"].is_null()).collect();
+    assert_eq!(failed.len(), 1);
+    assert_eq!(failed[0]["success"], false);
+    assert_eq!(failed[0]["start"], pairs[0].start);
+}
