@@ -239,3 +239,47 @@ fn an_evaluation_whose_rollout_the_simulator_stops_keeps_its_report_and_fails() 
     assert_eq!(failed[0]["success"], false);
     assert_eq!(failed[0]["start"], pairs[0].start);
 }
+
+#[test]
+fn an_interrupted_evaluation_resumes_from_its_journal_to_the_uninterrupted_report() {
+    let mut cfg = tiny();
+    let root = temp_dir("journal");
+    cfg.train.dataset = root.join("data").display().to_string();
+    cfg.eval.rollouts = Some(6);
+    cfg.eval.gif_rollouts = 3;
+    calvin_train(&cfg, &opts(&root)).unwrap();
+    let run = root.join("runs").join(&cfg.train.run);
+    let eval = |out: &Path| {
+        let mut eo = dtamp::eval::EvalOpts::new(run.clone(), 0, dtamp::nn::device::DeviceSpec::Cpu.device());
+        eo.out = Some(out.to_path_buf());
+        dtamp::eval::evaluate(&eo)
+    };
+    let whole = eval(&root.join("whole")).unwrap();
+    // A write that fails after some rollouts (rollout 2's GIF path is a folder) stops the evaluation;
+    // the rollouts finished before it are in the journal.
+    let out = root.join("resumed");
+    std::fs::create_dir_all(out.join("rollout_2.gif")).unwrap();
+    let err = format!("{:#}", eval(&out).unwrap_err());
+    assert!(err.contains("rollout_2.gif"), "{err}");
+    let journal = out.join(dtamp::eval::journal::JOURNAL_FILE);
+    let lines = std::fs::read_to_string(&journal).unwrap().lines().count();
+    assert!((2..7).contains(&lines), "a key line and some of the 6 rollouts: {lines} lines");
+    assert!(!out.join("report.json").exists());
+    // Started again, it runs only the rest and writes the report of the uninterrupted evaluation.
+    std::fs::remove_dir(out.join("rollout_2.gif")).unwrap();
+    let resumed = eval(&out).unwrap();
+    assert!(!journal.exists(), "the journal goes once the report is written");
+    let fields = |r: &dtamp::eval::report::Report| -> Vec<String> {
+        r.rollouts
+            .iter()
+            .map(|x| format!("{} {} {} {:?} {:?}", x.start, x.success, x.steps, x.completed, x.switches))
+            .collect()
+    };
+    assert_eq!(fields(&resumed), fields(&whole));
+    assert!(out.join("rollout_2.gif").is_file());
+    // A journal of another evaluation in the folder is refused, its records kept.
+    std::fs::write(&journal, "{\"label\":\"something else\"}\n").unwrap();
+    let err = format!("{:#}", eval(&out).unwrap_err());
+    assert!(err.contains("holds the rollouts of another evaluation"), "{err}");
+    assert_eq!(std::fs::read_to_string(&journal).unwrap(), "{\"label\":\"something else\"}\n");
+}

@@ -12,6 +12,7 @@ use dtamp::nn::grads::grad_sq_norm;
 use dtamp::nn::models::dml::Dml;
 use dtamp::nn::models::lmp::{Lmp, LmpBatch, lmp_trainer};
 use dtamp::nn::models::perception::{Obs, Perception, spatial_softmax};
+use dtamp::nn::rng::Noise;
 use dtamp::nn::rng::gaussian_like;
 use dtamp::nn::trainer::Trainer;
 use rand::{Rng, SeedableRng};
@@ -286,12 +287,12 @@ fn dml_mode_picks_the_likeliest_component_and_samples_follow_the_mixture() {
     assert!((mean - (0.25 * -0.6 + 0.75 * 0.4)).abs() < 1e-6, "mixture mean {mean}");
     assert_eq!(to_vec(dml.mode()), vec![0.4], "the mode is the heavier component's μ");
     let mut r = rng(11);
-    let draws: Vec<f32> = (0..2000).flat_map(|_| to_vec(dml.sample(-7.0, &mut r))).collect();
+    let draws: Vec<f32> = (0..2000).flat_map(|_| to_vec(dml.sample(-7.0, &mut Noise::Shared(&mut r)))).collect();
     let near = |m: f32| draws.iter().filter(|&&x| (x - m).abs() < 0.05).count() as f64 / draws.len() as f64;
     assert!((near(0.4) - 0.75).abs() < 0.04 && (near(-0.6) - 0.25).abs() < 0.04, "{} {}", near(0.4), near(-0.6));
     // Wide components are clipped to the action range.
     let wide = Dml { means: t([0.9, -0.9]), log_scales: t([1.0, 1.0]), logits: t([0.0, 0.0]) };
-    let draws: Vec<f32> = (0..500).flat_map(|_| to_vec(wide.sample(-7.0, &mut r))).collect();
+    let draws: Vec<f32> = (0..500).flat_map(|_| to_vec(wide.sample(-7.0, &mut Noise::Shared(&mut r)))).collect();
     assert!(draws.iter().all(|x| (-1.0..=1.0).contains(x)));
     assert!(draws.contains(&1.0) && draws.contains(&-1.0));
 }
@@ -307,7 +308,7 @@ fn inpainted_endpoints_stay_exact_through_sampling() {
     for sampler in [SamplerKind::Ddpm, SamplerKind::Ddim, SamplerKind::PaperEq10] {
         for guidance in [false, true] {
             let opts = PlannerConfig { sampler, guidance, ddim_eta: 0.5, ..cfg.planner.clone() };
-            let x = planner.sample(g0.clone(), g1.clone(), &opts, &mut r).unwrap();
+            let x = planner.sample(g0.clone(), g1.clone(), &opts, &mut Noise::Shared(&mut r)).unwrap();
             let h = cfg.diffusion.horizon;
             assert_eq!(x.dims(), [3, h, cfg.goal_dim]);
             assert_eq!(to_vec(x.clone().narrow(1, 0, 1)), to_vec(g0.clone()), "{sampler:?} row 0");
@@ -324,7 +325,7 @@ fn guidance_needs_a_delta_conditioned_unet() {
     let planner = Planner::from_config(&cfg, &device);
     let g = Tensor::zeros([1, cfg.goal_dim], &device);
     let opts = PlannerConfig { guidance: true, ..cfg.planner.clone() };
-    let err = planner.sample(g.clone(), g, &opts, &mut rng(0)).unwrap_err().to_string();
+    let err = planner.sample(g.clone(), g, &opts, &mut Noise::Shared(&mut rng(0))).unwrap_err().to_string();
     assert!(err.contains("delta_condition"), "{err}");
 }
 
@@ -430,7 +431,9 @@ fn planner_learns_paths(prediction: Prediction) {
         guidance_beta: 0.5,
         delta_target: 0.5,
     };
-    let stats = |opts: &PlannerConfig| path_stats(planner.sample(g0.clone(), g1.clone(), opts, &mut rng(9)).unwrap());
+    let stats = |opts: &PlannerConfig| {
+        path_stats(planner.sample(g0.clone(), g1.clone(), opts, &mut Noise::Shared(&mut rng(9))).unwrap())
+    };
     let (ddpm_err, ddpm_len) = stats(&base);
     let (ddim_err, ddim_len) = stats(&PlannerConfig { sampler: SamplerKind::Ddim, ..base.clone() });
     let (short_err, short_len) = stats(&PlannerConfig { guidance: true, ..base.clone() });
@@ -469,7 +472,7 @@ fn save_then_load_gives_bit_identical_outputs() {
         let g = m.encode(&obs).squeeze_dim::<2>(1);
         let g0 = g.clone().narrow(0, 0, 1);
         let g1 = g.clone().narrow(0, 1, 1);
-        let plan = m.plan(g0, g1, &cfg.planner, &mut rng(11)).unwrap();
+        let plan = m.plan(g0, g1, &cfg.planner, &mut Noise::Shared(&mut rng(11))).unwrap();
         let z = m.act(&obs.narrow_time(0, 1), g.clone());
         [to_vec(g), to_vec(plan), to_vec(z)].concat()
     };

@@ -9,8 +9,8 @@
 
 use super::milestones::{MilestoneTracker, TrackerParams, subsample};
 use super::{
-    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, actions_from, decode_step, observation_tensor,
-    rows, to_vec,
+    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, SlotRngs, actions_from, decode_step,
+    observation_tensor, rows, to_vec,
 };
 use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::{NnConfig, ObsMode, PlannerConfig};
@@ -19,8 +19,6 @@ use crate::nn::models::lmp::{SkillAction, SkillDecoder};
 use crate::nn::models::perception::Obs;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
 
 /// How the agent uses the milestone planner.
@@ -77,7 +75,8 @@ pub struct DtampAgent {
     /// How the skill decoder's output becomes the action (`eval.skill_action`).
     action: SkillAction,
     slots: Vec<Option<Slot>>,
-    rng: ChaCha8Rng,
+    /// Each rollout's planner noise and skill-action draws.
+    rngs: SlotRngs,
     name: String,
     /// `PlanMode::Recorded`: each pair's recorded milestone frames, by `Episode::id`.
     recorded: Vec<Vec<Observation>>,
@@ -105,7 +104,7 @@ impl DtampAgent {
             mode,
             action,
             slots: Vec::new(),
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD7A3),
+            rngs: SlotRngs::new(seed, 0xD7A3),
             name: name.to_string(),
             recorded: Vec::new(),
         }
@@ -132,12 +131,13 @@ impl DtampAgent {
         to_vec(self.policy.dtamp.encode(&t).squeeze_dim::<2>(1)).map(|v| rows(&v, obs.len()))
     }
 
-    /// Plans (B, H−1) milestones between each (g_0, g_goal) pair.
-    fn plan(&mut self, g0: &[Vec<f32>], goal: &[Vec<f32>]) -> Result<Vec<Vec<Vec<f32>>>> {
+    /// Plans (B, H−1) milestones between each (g_0, g_goal) pair of `slots`.
+    fn plan(&mut self, slots: &[usize], g0: &[Vec<f32>], goal: &[Vec<f32>]) -> Result<Vec<Vec<Vec<f32>>>> {
         let (b, d) = (g0.len(), g0[0].len());
         let dev = &self.policy.device;
         let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, d]), dev);
-        let plan = self.policy.dtamp.plan(t(g0), t(goal), &self.planner, &mut self.rng)?;
+        let (dtamp, planner) = (&self.policy.dtamp, &self.planner);
+        let plan = self.rngs.noise(slots, |noise| dtamp.plan(t(g0), t(goal), planner, noise))?;
         let [_, h, _] = plan.dims();
         let v = plan.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading the plan: {e:?}"))?;
         Ok(v.chunks(h * d).map(|p| rows(p, h)).collect())
@@ -172,7 +172,7 @@ impl DtampAgent {
         let gg = self.encode(&goals.iter().collect::<Vec<_>>())?;
         let plans = match self.mode {
             PlanMode::None => gg.iter().map(|g| vec![g.clone()]).collect(),
-            PlanMode::Once | PlanMode::Replan | PlanMode::Receding => self.plan(&g0, &gg)?,
+            PlanMode::Once | PlanMode::Replan | PlanMode::Receding => self.plan(&pending, &g0, &gg)?,
             PlanMode::Straight => self.straight(&g0, &gg)?,
             PlanMode::Recorded => {
                 let frames: Vec<&Observation> =
@@ -235,6 +235,7 @@ impl Agent for DtampAgent {
             })?,
             _ => Vec::new(),
         };
+        self.rngs.begin(slot, &episode);
         self.slots[slot] = Some(Slot {
             start: start.clone(),
             recorded,
@@ -277,7 +278,8 @@ impl Agent for DtampAgent {
             let g0: Vec<Vec<f32>> = reached.iter().map(|(_, g)| g.clone()).collect();
             let gg: Vec<Vec<f32>> =
                 reached.iter().map(|&(i, _)| self.slots[slots[i]].as_ref().expect("slot").g_goal.clone()).collect();
-            let plans = self.plan(&g0, &gg)?;
+            let planned: Vec<usize> = reached.iter().map(|&(i, _)| slots[i]).collect();
+            let plans = self.plan(&planned, &g0, &gg)?;
             let share = t0.elapsed().as_secs_f64() / reached.len() as f64;
             for ((i, _), plan) in reached.iter().zip(plans) {
                 let receding = self.mode == PlanMode::Receding;
@@ -330,7 +332,8 @@ impl Agent for DtampAgent {
         }
         let p = &self.policy;
         let input = DecoderInput::new(decoder, &p.nn, &p.state_norm, &p.device, obs);
-        decode_step(decoder, &p.nn, &input, &zs, &mut states, self.action, &mut self.rng)
+        let action = self.action;
+        self.rngs.noise(slots, |noise| decode_step(decoder, &p.nn, &input, &zs, &mut states, action, noise))
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

@@ -13,7 +13,7 @@
 use crate::config::MilestoneRule;
 
 /// Why the target milestone changed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SwitchCause {
     /// Within δ of the target (code rule: of a later milestone too).
@@ -23,7 +23,7 @@ pub enum SwitchCause {
 }
 
 /// One change of the target milestone.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Switch {
     /// Environment step (0-based) at which the change happened.
     pub step: usize,
@@ -32,7 +32,13 @@ pub struct Switch {
     pub cause: SwitchCause,
     /// The closest approach to the abandoned target: the smallest ‖g(s) − g_k‖² over the reach
     /// tests made while it was the target (∞, written as null, when none was made).
+    #[serde(deserialize_with = "null_as_infinity")]
     pub closest: f32,
+}
+
+/// Reads `closest` back: JSON has no ∞, so it was written as null.
+fn null_as_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+    Ok(<Option<f32> as serde::Deserialize>::deserialize(d)?.unwrap_or(f32::INFINITY))
 }
 
 /// Parameters of the rules.

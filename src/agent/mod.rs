@@ -23,9 +23,11 @@ use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::models::lmp::{DecoderState, SkillAction, SkillDecoder};
 use crate::nn::models::perception::Obs;
+use crate::nn::rng::Noise;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
-use rand::Rng;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// What an agent sees at one step.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,6 +42,42 @@ pub struct Observation {
 impl Observation {
     pub fn empty() -> Observation {
         Observation { image: Vec::new(), state: [0.0; STATE_DIM] }
+    }
+}
+
+/// One random generator per rollout slot, started from the agent's seed and the pair (its start
+/// and end frames): a rollout's draws are its own, whichever rollouts share its batch, so a pair
+/// scores the same in any subset of the pairs and an interrupted evaluation resumes exactly.
+pub struct SlotRngs {
+    tag: u64,
+    rngs: Vec<ChaCha8Rng>,
+}
+
+impl SlotRngs {
+    /// `tag` tells the agents' streams apart (each agent kind its own constant).
+    pub fn new(seed: u64, tag: u64) -> SlotRngs {
+        SlotRngs { tag: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ tag, rngs: Vec::new() }
+    }
+
+    /// Starts slot `slot`'s generator for `episode`.
+    pub fn begin(&mut self, slot: usize, episode: &Episode) {
+        if self.rngs.len() <= slot {
+            self.rngs.resize_with(slot + 1, || ChaCha8Rng::seed_from_u64(0));
+        }
+        let mut r = ChaCha8Rng::seed_from_u64(self.tag);
+        r.set_stream((episode.start as u64) << 32 ^ episode.end as u64);
+        self.rngs[slot] = r;
+    }
+
+    /// Runs `f` with the generators of `slots`, in that order, as per-row noise.
+    pub fn noise<T>(&mut self, slots: &[usize], f: impl FnOnce(&mut Noise) -> T) -> T {
+        let mut taken: Vec<ChaCha8Rng> =
+            slots.iter().map(|&s| std::mem::replace(&mut self.rngs[s], ChaCha8Rng::seed_from_u64(0))).collect();
+        let out = f(&mut Noise::PerRow(&mut taken));
+        for (&s, r) in slots.iter().zip(taken) {
+            self.rngs[s] = r;
+        }
+        out
     }
 }
 
@@ -183,7 +221,7 @@ pub fn decode_step(
     z: &[&[f32]],
     states: &mut [&mut SkillState],
     rule: SkillAction,
-    rng: &mut impl Rng,
+    noise: &mut Noise,
 ) -> Result<Vec<[f64; 7]>> {
     let b = z.len();
     let dev = input.frames.device();
@@ -203,7 +241,7 @@ pub fn decode_step(
         })
         .collect();
     let (dist, state) = decoder.forward(&input.frames, input.proprio.as_ref(), zt, Some(&DecoderState { hidden }));
-    let actions = dist.action(rule, nn.lmp.log_scale_min, rng).squeeze_dim::<2>(1);
+    let actions = dist.action(rule, nn.lmp.log_scale_min, noise).squeeze_dim::<2>(1);
     let actions = to_vec(actions)?;
     let state: Vec<Vec<f32>> = state.hidden.into_iter().map(to_vec).collect::<Result<_>>()?;
     for (i, s) in states.iter_mut().enumerate() {

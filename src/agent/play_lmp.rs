@@ -4,15 +4,14 @@
 //! (frames since the skill started, z) into 7-d actions. No milestones, no critic.
 
 use super::{
-    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, decode_step, observation_tensor, rows, to_vec,
+    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, SlotRngs, decode_step, observation_tensor, rows,
+    to_vec,
 };
 use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::models::lmp::{Lmp, SkillAction};
 use anyhow::Result;
 use burn::prelude::*;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
 
 /// The trained Play-LMP networks (inference copies).
@@ -39,7 +38,8 @@ pub struct PlayLmpAgent {
     /// How the skill decoder's output becomes the action (`eval.skill_action`).
     action: SkillAction,
     slots: Vec<Option<Slot>>,
-    rng: ChaCha8Rng,
+    /// Each rollout's skill and action draws.
+    rngs: SlotRngs,
     label: String,
 }
 
@@ -50,7 +50,7 @@ impl PlayLmpAgent {
             replan_every: replan_every.max(1),
             action,
             slots: Vec::new(),
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x1A4B),
+            rngs: SlotRngs::new(seed, 0x1A4B),
             label: "Play-LMP".into(),
         }
     }
@@ -74,7 +74,8 @@ impl Agent for PlayLmpAgent {
         self.policy.nn.obs == ObsMode::Rgb
     }
 
-    fn begin(&mut self, slot: usize, _episode: Episode, _start: &Observation, goal: &Observation) -> Result<()> {
+    fn begin(&mut self, slot: usize, episode: Episode, _start: &Observation, goal: &Observation) -> Result<()> {
+        self.rngs.begin(slot, &episode);
         if self.slots.len() <= slot {
             self.slots.resize_with(slot + 1, || None);
         }
@@ -95,7 +96,9 @@ impl Agent for PlayLmpAgent {
             let s = tensor(&due.iter().map(|&i| obs[i]).collect::<Vec<_>>());
             let g =
                 tensor(&due.iter().map(|&i| &self.slots[slots[i]].as_ref().expect("slot").goal).collect::<Vec<_>>());
-            let z = rows(&to_vec(p.lmp.proposal.forward(&s, &g).rsample(&mut self.rng))?, due.len());
+            let prior = p.lmp.proposal.forward(&s, &g);
+            let due_slots: Vec<usize> = due.iter().map(|&i| slots[i]).collect();
+            let z = rows(&to_vec(self.rngs.noise(&due_slots, |noise| prior.rsample(noise)))?, due.len());
             let share = t0.elapsed().as_secs_f64() / due.len() as f64;
             for (&i, z) in due.iter().zip(z) {
                 let x = self.slots[slots[i]].as_mut().expect("slot");
@@ -116,7 +119,8 @@ impl Agent for PlayLmpAgent {
             zs.push(z.as_slice());
             states.push(hidden);
         }
-        decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, self.action, &mut self.rng)
+        let action = self.action;
+        self.rngs.noise(slots, |noise| decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, action, noise))
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

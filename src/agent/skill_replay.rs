@@ -9,7 +9,7 @@
 
 use super::play_lmp::LmpPolicy;
 use super::{
-    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, decode_step, observation_tensor,
+    Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, SlotRngs, decode_step, observation_tensor,
     recorded_observation, rows, to_vec,
 };
 use crate::data::sampler::window_slot;
@@ -18,8 +18,6 @@ use crate::nn::config::ObsMode;
 use crate::nn::models::lmp::SkillAction;
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 struct Slot {
     /// The recorded skills z_0, z_1, … of this pair.
@@ -35,7 +33,8 @@ pub struct SkillReplayAgent {
     /// Recorded skills per pair, by its position in the evaluated pair list (`Episode::id`).
     skills: Vec<Vec<Vec<f32>>>,
     slots: Vec<Option<Slot>>,
-    rng: ChaCha8Rng,
+    /// Each rollout's action draws (`skill_action = "sample"`).
+    rngs: SlotRngs,
     label: String,
 }
 
@@ -68,7 +67,7 @@ impl SkillReplayAgent {
             action,
             skills,
             slots: Vec::new(),
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5C1A),
+            rngs: SlotRngs::new(seed, 0x5C1A),
             label: label.to_string(),
         })
     }
@@ -123,6 +122,7 @@ impl Agent for SkillReplayAgent {
     }
 
     fn begin(&mut self, slot: usize, episode: Episode, _start: &Observation, _goal: &Observation) -> Result<()> {
+        self.rngs.begin(slot, &episode);
         if self.slots.len() <= slot {
             self.slots.resize_with(slot + 1, || None);
         }
@@ -149,7 +149,8 @@ impl Agent for SkillReplayAgent {
             zs.push(skills[k].as_slice());
             states.push(hidden);
         }
-        decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, self.action, &mut self.rng)
+        let action = self.action;
+        self.rngs.noise(slots, |noise| decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, action, noise))
     }
 
     fn finish(&mut self, slot: usize) -> AgentTrace {

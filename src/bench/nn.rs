@@ -12,7 +12,7 @@ use crate::nn::device::{DeviceSpec, cpu_threads, set_cpu_threads, with_cpu_threa
 use crate::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer};
 use crate::nn::models::lmp::{Lmp, LmpBatch, lmp_trainer};
 use crate::nn::models::perception::Obs;
-use crate::nn::rng::gaussian_like;
+use crate::nn::rng::{Noise, gaussian_like};
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::prelude::*;
@@ -236,19 +236,25 @@ fn bench_config(
     let mut opts = cfg.planner.clone();
     opts.sampler = SamplerKind::Ddpm;
     opts.guidance = false;
-    let ddpm = time_ms(1, || dtamp.plan(g0.clone(), g1.clone(), &opts, &mut r).map(|p| drop(p.into_data())))?;
+    let ddpm = time_ms(1, || {
+        dtamp.plan(g0.clone(), g1.clone(), &opts, &mut Noise::Shared(&mut r)).map(|p| drop(p.into_data()))
+    })?;
     row(format!("plan DDPM-{n} (U-Net dim {})", cfg.unet.dim), ddpm, authors[2]);
     for &k in &args.ddim_steps {
         opts.sampler = SamplerKind::Ddim;
         opts.ddim_steps = k.clamp(1, n);
-        let ms = time_ms(3, || dtamp.plan(g0.clone(), g1.clone(), &opts, &mut r).map(|p| drop(p.into_data())))?;
+        let ms = time_ms(3, || {
+            dtamp.plan(g0.clone(), g1.clone(), &opts, &mut Noise::Shared(&mut r)).map(|p| drop(p.into_data()))
+        })?;
         row(format!("plan DDIM-{k} ({:.0}× faster than DDPM-{n})", ddpm / ms), ms, None);
     }
     if cfg.unet.delta_condition {
         opts.sampler = SamplerKind::Ddim;
         opts.ddim_steps = args.ddim_steps.first().copied().unwrap_or(10).clamp(1, n);
         opts.guidance = true;
-        let ms = time_ms(3, || dtamp.plan(g0.clone(), g1.clone(), &opts, &mut r).map(|p| drop(p.into_data())))?;
+        let ms = time_ms(3, || {
+            dtamp.plan(g0.clone(), g1.clone(), &opts, &mut Noise::Shared(&mut r)).map(|p| drop(p.into_data()))
+        })?;
         row(format!("plan DDIM-{} with Δ guidance", opts.ddim_steps), ms, None);
     }
 

@@ -6,6 +6,7 @@
 
 pub mod compare;
 pub mod dump;
+pub mod journal;
 pub mod report;
 pub mod rollout;
 pub mod skill_probe;
@@ -20,7 +21,7 @@ use crate::sim::tasks::TaskSet;
 use anyhow::{Context, Result, bail};
 use burn::prelude::Device;
 use report::Report;
-use rollout::{RolloutRecord, RolloutSpec, run_rollouts};
+use rollout::{RolloutRecord, RolloutSpec, run_rollouts, run_some_rollouts};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -511,11 +512,35 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
         .with_context(|| format!("the report folder {}", out.display()))?;
     println!("evaluating {label} on {} {} pairs from {}", pairs.len(), e.protocol.name(), data_dir.display());
     let t0 = Instant::now();
-    let records = run_rollouts(&cfg, &ds, &specs(&pairs, &e, gifs), agent.as_mut(), o.show_progress)?;
-    for (i, r) in records.iter().filter(|r| !r.frames.is_empty()).enumerate() {
-        dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, ds.meta.static_size)?;
-    }
     let run_name = run.map_or_else(|| "(none)".to_string(), |r| r.display().to_string());
+    // Each finished rollout is appended to the journal (and its GIF written) at once; an
+    // interrupted evaluation started again with the same key runs only the rollouts not recorded.
+    let specs = specs(&pairs, &e, gifs);
+    let data_name = data_dir.display().to_string();
+    let key = journal::JournalKey {
+        label: &label,
+        run: &run_name,
+        checkpoints: journal::checkpoint_files(run),
+        dataset: &data_name,
+        seed: o.seed,
+        eval: &e,
+        random_action_prob: p,
+        rollouts: journal::JournalKey::rollouts_of(&specs),
+    };
+    let (mut journal, mut done) = journal::Journal::open(&out.join(journal::JOURNAL_FILE), &key)?;
+    if !done.is_empty() {
+        println!("resuming: {} of {} rollouts already recorded in {}", done.len(), specs.len(), out.display());
+    }
+    let todo: Vec<usize> = (0..specs.len()).filter(|i| !done.contains_key(i)).collect();
+    let static_size = ds.meta.static_size;
+    let fresh = run_some_rollouts(&cfg, &ds, &specs, &todo, agent.as_mut(), o.show_progress, &mut |i, r| {
+        if !r.frames.is_empty() {
+            dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, static_size)?;
+        }
+        journal.append(i, r)
+    })?;
+    done.extend(fresh);
+    let records: Vec<RolloutRecord> = done.into_values().collect();
     let mut report = Report::new(
         &label,
         &run_name,
@@ -528,6 +553,7 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     report.obs = obs.map(|m| m.name().to_string());
     report.held_out = o.pairs_from.is_some();
     report.write(&out)?;
+    journal.finish()?;
     println!("{}", summary_line(&report));
     println!("report: {}", out.join("report.md").display());
     if report.sim_errors > 0 {

@@ -33,7 +33,7 @@ pub struct RolloutSpec {
 }
 
 /// The outcome of one rollout (one line of the report's per-rollout records).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct RolloutRecord {
     pub start: usize,
     pub end: usize,
@@ -139,21 +139,40 @@ pub fn run_rollouts(
     agent: &mut dyn Agent,
     show_progress: bool,
 ) -> Result<Vec<RolloutRecord>> {
-    with_cpu_threads(cfg.eval.torch_threads, || rollouts(cfg, ds, specs, agent, show_progress))
+    let todo: Vec<usize> = (0..specs.len()).collect();
+    let done = run_some_rollouts(cfg, ds, specs, &todo, agent, show_progress, &mut |_, _| Ok(()))?;
+    Ok(done.into_iter().map(|(_, r)| r).collect())
+}
+
+/// Runs the specs `todo` (indices into `specs`, which stay the rollouts' `Episode::id`), calling
+/// `on_done(index, record)` as each one finishes (an evaluation appends it to its journal there);
+/// the records come back in `todo` order.
+pub fn run_some_rollouts(
+    cfg: &Config,
+    ds: &Dataset,
+    specs: &[RolloutSpec],
+    todo: &[usize],
+    agent: &mut dyn Agent,
+    show_progress: bool,
+    on_done: &mut dyn FnMut(usize, &RolloutRecord) -> Result<()>,
+) -> Result<Vec<(usize, RolloutRecord)>> {
+    with_cpu_threads(cfg.eval.torch_threads, || rollouts(cfg, ds, specs, todo, agent, show_progress, on_done))
 }
 
 fn rollouts(
     cfg: &Config,
     ds: &Dataset,
     specs: &[RolloutSpec],
+    todo: &[usize],
     agent: &mut dyn Agent,
     show_progress: bool,
-) -> Result<Vec<RolloutRecord>> {
+    on_done: &mut dyn FnMut(usize, &RolloutRecord) -> Result<()>,
+) -> Result<Vec<(usize, RolloutRecord)>> {
     let e = &cfg.eval;
     // Rendering costs most of a state agent's rollout: only rollouts whose agent looks at images,
     // or whose frames are kept for a GIF, render (`size` 0 = no image).
     let agent_images = agent.needs_images();
-    let images = agent_images || specs.iter().any(|s| s.keep_frames);
+    let images = agent_images || todo.iter().any(|&i| specs[i].keep_frames);
     let size_of = |spec: &RolloutSpec| if agent_images || spec.keep_frames { ds.meta.static_size } else { 0 };
     let render_size = cfg.render.static_size;
     let scene = Scene::load(cfg.render.static_size.max(cfg.render.gripper_size))?;
@@ -176,7 +195,7 @@ fn rollouts(
             .with_context(|| format!("{}: sim_state of frame {frame}", ds.dir.display()))
     };
 
-    let bar = crate::util::progress_bar(specs.len() as u64, show_progress, "rollouts");
+    let bar = crate::util::progress_bar(todo.len() as u64, show_progress, "rollouts");
     let mut records: Vec<Option<RolloutRecord>> = vec![None; specs.len()];
     let mut next = 0usize;
     let mut active: Vec<(usize, Active)> = Vec::new();
@@ -185,9 +204,14 @@ fn rollouts(
     loop {
         // Start new rollouts in the free slots.
         let mut starting = Vec::new();
-        while next < specs.len() && !free.is_empty() {
-            let spec = specs[next];
-            starting.push((next, free.pop().expect("free slot"), state_of(spec.pair.start)?, state_of(spec.pair.end)?));
+        while next < todo.len() && !free.is_empty() {
+            let spec = specs[todo[next]];
+            starting.push((
+                todo[next],
+                free.pop().expect("free slot"),
+                state_of(spec.pair.start)?,
+                state_of(spec.pair.end)?,
+            ));
             next += 1;
         }
         if !starting.is_empty() {
@@ -294,7 +318,7 @@ fn rollouts(
                 bar.inc(1);
                 bar.set_message(format!("success {:.0}%", 100.0 * successes as f64 / done as f64));
                 let names = |t: TaskSet| t.names().into_iter().map(String::from).collect::<Vec<_>>();
-                records[idx] = Some(RolloutRecord {
+                let record = RolloutRecord {
                     start: a.spec.pair.start,
                     end: a.spec.pair.end,
                     n_tasks: a.spec.pair.n_tasks,
@@ -312,7 +336,9 @@ fn rollouts(
                     plan: trace.plan,
                     frames: a.frames,
                     goal_image: a.goal_image,
-                });
+                };
+                on_done(idx, &record)?;
+                records[idx] = Some(record);
             } else {
                 still.push((idx, a));
             }
@@ -320,7 +346,7 @@ fn rollouts(
         active = still;
     }
     bar.finish_and_clear();
-    Ok(records.into_iter().map(|r| r.expect("every rollout finished")).collect())
+    Ok(todo.iter().map(|&i| (i, records[i].take().expect("every rollout finished"))).collect())
 }
 
 fn job_error(e: JobError) -> anyhow::Error {

@@ -15,6 +15,7 @@ use crate::agent::{DecoderInput, Observation, SkillState, decode_step, recorded_
 use crate::data::features::state_features;
 use crate::data::store::Dataset;
 use crate::nn::models::lmp::SkillAction;
+use crate::nn::rng::Noise;
 use crate::run::{ProbeTarget, load_lmp};
 use crate::sim::env::Env;
 use crate::sim::scene::Scene;
@@ -206,7 +207,7 @@ fn probe_chunk(
     });
     let zt = Tensor::from_data(TensorData::new(z.concat(), [b, z[0].len()]), &p.device);
     let (dist, _) = p.lmp.decoder.forward(&obs, proprio.as_ref(), zt, None);
-    let actions = dist.action(rule, p.nn.lmp.log_scale_min, &mut rng);
+    let actions = dist.action(rule, p.nn.lmp.log_scale_min, &mut Noise::Shared(&mut rng));
     let actions = to_vec(actions.reshape([b * d, 7]))?;
     for (i, rec) in recorded.iter().enumerate() {
         let (mut se, mut zero, mut grip) = (0.0, 0.0, 0.0);
@@ -249,7 +250,7 @@ fn probe_chunk(
         let input = DecoderInput::new(&p.lmp.decoder, &p.nn, &p.state_norm, &p.device, &refs);
         let zs: Vec<&[f32]> = z.iter().map(Vec::as_slice).collect();
         let mut states: Vec<&mut SkillState> = hidden.iter_mut().collect();
-        let acts = decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, rule, &mut rng)?;
+        let acts = decode_step(&p.lmp.decoder, &p.nn, &input, &zs, &mut states, rule, &mut Noise::Shared(&mut rng))?;
         for (i, rec) in executed.iter().enumerate() {
             // Holding still keeps the gripper command of the window's first frame.
             envs[3 * i].step(&acts[i])?;

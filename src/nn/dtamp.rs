@@ -11,6 +11,7 @@ use crate::nn::models::critic::Critic;
 use crate::nn::models::decoder::ImageDecoder;
 use crate::nn::models::mlp::l2_normalize;
 use crate::nn::models::perception::Obs;
+use crate::nn::rng::Noise;
 use crate::nn::trainer::{LossValues, Trainer, finite_values};
 use anyhow::{Result, bail};
 use burn::prelude::*;
@@ -115,14 +116,8 @@ impl Dtamp {
 
     /// Milestones g_1..g_{H−1} (B, H−1, D) from g_0 to g_goal (each (B, D)); the last row is g_goal.
     /// Each half of the sample is L2-renormalised. Use a `valid()` model for speed.
-    pub fn plan(
-        &self,
-        g0: Tensor<2>,
-        g_goal: Tensor<2>,
-        opts: &PlannerConfig,
-        rng: &mut impl Rng,
-    ) -> Result<Tensor<3>> {
-        let x = self.planner.sample(g0, g_goal, opts, rng)?;
+    pub fn plan(&self, g0: Tensor<2>, g_goal: Tensor<2>, opts: &PlannerConfig, noise: &mut Noise) -> Result<Tensor<3>> {
+        let x = self.planner.sample(g0, g_goal, opts, noise)?;
         let [_, h, _] = x.dims();
         Ok(normalize_halves(x.narrow(1, 1, h - 1), self.cfg.half_dim()))
     }

@@ -12,6 +12,7 @@ use crate::data::store::Dataset;
 use crate::nn::config::{NnConfig, PlannerConfig, Prediction};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::normalize_halves;
+use crate::nn::rng::Noise;
 use crate::nn::trainer::Trainer;
 use crate::run::{ProbeTarget, load_dtamp, run_config, run_networks};
 use crate::train::codes::{Codes, delta_tensor, planner_update};
@@ -152,7 +153,7 @@ fn measure(
     }
     let g0 = set.g.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
     let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
-    let x = planner.sample(g0, g1, opts, &mut rng)?;
+    let x = planner.sample(g0, g1, opts, &mut Noise::Shared(&mut rng))?;
     let plan = normalize_halves(x.narrow(1, 1, h - 2), nn.half_dim());
     let plan = to_vec(plan.reshape([b * (h - 2), d]))?;
     let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);

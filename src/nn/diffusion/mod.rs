@@ -10,9 +10,8 @@ pub mod planner;
 pub mod unet;
 
 use crate::nn::config::{PlannerConfig, SamplerKind};
-use crate::nn::rng::gaussian_like;
+use crate::nn::rng::Noise;
 use burn::prelude::*;
-use rand::Rng;
 
 /// The cosine schedule's buffers, f64 on the host (uploaded as f32 scalars where used).
 #[derive(Debug, Clone, PartialEq)]
@@ -307,23 +306,23 @@ impl Inpaint {
 }
 
 /// Runs a scheduler from x = init_noise_scale · z, inpainting after every step.
-/// `eps_fn(x, n)` returns ε̂ at step n. Noise comes from `rng`, so a seed fixes the sample.
+/// `eps_fn(x, n)` returns ε̂ at step n. Noise comes from `noise`, so a seed fixes the sample.
 pub fn sample<F>(
     scheduler: &dyn Scheduler,
     mut eps_fn: F,
     shape: [usize; 3],
     inpaint: &Inpaint,
     device: &Device,
-    rng: &mut impl Rng,
+    noise: &mut Noise,
 ) -> Tensor<3>
 where
     F: FnMut(Tensor<3>, usize) -> Tensor<3>,
 {
-    let mut x = inpaint.apply(gaussian_like(shape, device, rng).mul_scalar(scheduler.init_noise_scale()));
+    let mut x = inpaint.apply(noise.gaussian(shape, device).mul_scalar(scheduler.init_noise_scale()));
     for (i, &n) in scheduler.timesteps().iter().enumerate() {
         let eps = eps_fn(x.clone(), n);
-        let noise = scheduler.needs_noise(i).then(|| gaussian_like(shape, device, rng));
-        x = inpaint.apply(scheduler.step(i, x, eps, noise));
+        let z = scheduler.needs_noise(i).then(|| noise.gaussian(shape, device));
+        x = inpaint.apply(scheduler.step(i, x, eps, z));
     }
     x
 }

@@ -6,7 +6,7 @@
 use crate::nn::config::{NnConfig, PlannerConfig, Prediction, UnetConfig};
 use crate::nn::diffusion::unet::{DeltaCondition, TemporalUnet};
 use crate::nn::diffusion::{Inpaint, NoiseSchedule, sample, scheduler_for};
-use crate::nn::rng::{bernoulli_column, gaussian_like};
+use crate::nn::rng::{Noise, bernoulli_column, gaussian_like};
 use anyhow::{Result, bail};
 use burn::prelude::*;
 use rand::Rng;
@@ -114,7 +114,7 @@ impl Planner {
         g0: Tensor<2>,
         g_goal: Tensor<2>,
         opts: &PlannerConfig,
-        rng: &mut impl Rng,
+        noise: &mut Noise,
     ) -> Result<Tensor<3>> {
         let [b, c] = g0.dims();
         let device = g0.device();
@@ -154,7 +154,7 @@ impl Planner {
                 (x.clone() - net(x, n).mul_scalar(ab.sqrt())).mul_scalar(1.0 / (1.0 - ab).sqrt())
             }
         };
-        Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, rng).div_scalar(s))
+        Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, noise).div_scalar(s))
     }
 }
 

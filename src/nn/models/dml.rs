@@ -9,9 +9,9 @@
 //! - then log Σ_j softmax(π)_j p_j (a logsumexp).
 //!   Evaluated at the bin centres the probabilities tile the real line and sum to 1.
 
+use crate::nn::rng::Noise;
 use burn::prelude::*;
 use burn::tensor::activation::{log_softmax, sigmoid, softmax, softplus};
-use rand::Rng;
 
 /// Mixture parameters, each (B, T, A, K_mix).
 #[derive(Debug, Clone)]
@@ -59,9 +59,10 @@ impl Dml {
 
     /// (B, T, A) one draw from the mixture: j by Gumbel-max over π, then μ_j + s_j·logit(u) with
     /// u ~ U(0, 1) and log s_j clamped at `log_scale_min` (as in the likelihood), clipped to [−1, 1].
-    pub fn sample(&self, log_scale_min: f64, rng: &mut impl Rng) -> Tensor<3> {
+    pub fn sample(&self, log_scale_min: f64, noise: &mut Noise) -> Tensor<3> {
         let dims = self.logits.dims();
-        let u = uniform_open([dims[0], dims[1], dims[2], dims[3] + 1], &self.logits.device(), rng);
+        // U(ε, 1 − ε) with ε = 1e-6, so logs stay finite.
+        let u = noise.uniform([dims[0], dims[1], dims[2], dims[3] + 1], 1e-6, 1.0 - 1e-6, &self.logits.device());
         let gumbel = u.clone().narrow(3, 0, dims[3]).log().neg().log().neg();
         let j = (self.logits.clone() + gumbel).argmax(3);
         let mu = self.means.clone().gather(3, j.clone());
@@ -70,12 +71,6 @@ impl Dml {
         let logit = v.clone().log() - v.neg().add_scalar(1.0).log();
         (mu + s * logit).clamp(-1.0, 1.0).squeeze_dim(3)
     }
-}
-
-/// U(ε, 1 − ε) draws (ε = 1e-6, so logs stay finite).
-fn uniform_open(shape: [usize; 4], device: &Device, rng: &mut impl Rng) -> Tensor<4> {
-    let v: Vec<f32> = (0..shape.iter().product()).map(|_| rng.random_range(1e-6f32..1.0 - 1e-6)).collect();
-    Tensor::from_data(TensorData::new(v, shape), device)
 }
 
 /// log Σ exp over the last dimension of a rank-4 tensor, stabilised by the (detached) maximum.

@@ -9,7 +9,7 @@ use crate::nn::models::encoder::GoalEncoder;
 use crate::nn::models::gru::StackedGru;
 use crate::nn::models::mlp::Mlp;
 use crate::nn::models::perception::{Obs, Perception};
-use crate::nn::rng::gaussian_like;
+use crate::nn::rng::Noise;
 use crate::nn::trainer::{LossValues, Trainer, finite_values};
 use anyhow::{Result, bail};
 use burn::nn::{Linear, LinearConfig};
@@ -35,8 +35,8 @@ impl SquashedGaussian {
     }
 
     /// tanh(μ + σ ε), differentiable in μ and σ.
-    pub fn rsample(&self, rng: &mut impl Rng) -> Tensor<2> {
-        let eps = gaussian_like(self.mean.dims(), &self.mean.device(), rng);
+    pub fn rsample(&self, noise: &mut Noise) -> Tensor<2> {
+        let eps = noise.gaussian(self.mean.dims(), &self.mean.device());
         (self.mean.clone() + self.log_std.clone().exp() * eps).tanh()
     }
 
@@ -166,11 +166,11 @@ impl ActionDistribution {
 
     /// (B, T, A) actions by `rule` for the eef dims (`log_scale_min` clamps a sample's log-scale),
     /// the gripper ±1 by the sign of its logit.
-    pub fn action(&self, rule: SkillAction, log_scale_min: f64, rng: &mut impl Rng) -> Tensor<3> {
+    pub fn action(&self, rule: SkillAction, log_scale_min: f64, noise: &mut Noise) -> Tensor<3> {
         let eef = match rule {
             SkillAction::Mean => self.eef.mean(),
             SkillAction::Mode => self.eef.mode(),
-            SkillAction::Sample => self.eef.sample(log_scale_min, rng),
+            SkillAction::Sample => self.eef.sample(log_scale_min, noise),
         };
         Tensor::cat(vec![eef, self.gripper()], 2)
     }
@@ -363,7 +363,7 @@ impl Lmp {
         }
         let q = self.recognition.forward(&batch.obs, batch.actions.clone());
         let p = self.proposal.forward(&batch.obs.narrow_time(0, 1), &batch.goal);
-        let z = q.rsample(rng);
+        let z = q.rsample(&mut Noise::Shared(rng));
         let (dist, _) = self.decoder.forward(&batch.obs, batch.proprio.as_ref(), z, None);
         let nll = step_nll(self.action_log_prob(&dist, batch.actions.clone()), batch.mask.as_ref());
         let rho = self.cfg.kl_balance;
