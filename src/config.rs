@@ -303,6 +303,10 @@ pub struct EvalConfig {
     /// Δ_target / Δ_max of the guidance (paper Table 4: 0.1 and 1.0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delta_target: Option<f64>,
+    /// Ours: replace every planned milestone but the goal by the nearest code of a training frame
+    /// (every `SNAP_STRIDE`-th), so the actor only ever aims at states the play data reached.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub snap_milestones: bool,
 }
 
 impl EvalConfig {

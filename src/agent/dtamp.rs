@@ -80,6 +80,8 @@ pub struct DtampAgent {
     name: String,
     /// `PlanMode::Recorded`: each pair's recorded milestone frames, by `Episode::id`.
     recorded: Vec<Vec<Observation>>,
+    /// `eval.snap_milestones`: the codes (N, D) of training frames that planned milestones snap to.
+    bank: Option<Tensor<2>>,
 }
 
 impl DtampAgent {
@@ -107,7 +109,30 @@ impl DtampAgent {
             rngs: SlotRngs::new(seed, 0xD7A3),
             name: name.to_string(),
             recorded: Vec::new(),
+            bank: None,
         }
+    }
+
+    /// Snaps every planned milestone but the goal to the nearest of these training frames' codes.
+    pub fn with_bank(mut self, frames: &[Observation]) -> Result<Self> {
+        let mut codes = Vec::with_capacity(frames.len());
+        for chunk in frames.chunks(1024) {
+            codes.extend(self.encode(&chunk.iter().collect::<Vec<_>>())?.concat());
+        }
+        let d = self.policy.nn.goal_dim;
+        self.bank = Some(Tensor::from_data(TensorData::new(codes, [frames.len(), d]), &self.policy.device));
+        Ok(self)
+    }
+
+    /// A plan (B, H−1, D) with its milestones but the last snapped to the bank, when there is one.
+    fn snapped(&self, plan: Tensor<3>) -> Tensor<3> {
+        let Some(bank) = &self.bank else { return plan };
+        let [b, h, d] = plan.dims();
+        if h < 2 {
+            return plan;
+        }
+        let inner = crate::nn::dtamp::snap_to_bank(plan.clone().narrow(1, 0, h - 1).reshape([b * (h - 1), d]), bank);
+        Tensor::cat(vec![inner.reshape([b, h - 1, d]), plan.narrow(1, h - 1, 1)], 1)
     }
 
     /// The recorded milestone frames of each pair (`recorded[Episode::id]`) for `PlanMode::Recorded`.
@@ -138,6 +163,7 @@ impl DtampAgent {
         let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, d]), dev);
         let (dtamp, planner) = (&self.policy.dtamp, &self.planner);
         let plan = self.rngs.noise(slots, |noise| dtamp.plan(t(g0), t(goal), planner, noise))?;
+        let plan = self.snapped(plan);
         let [_, h, _] = plan.dims();
         let v = plan.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading the plan: {e:?}"))?;
         Ok(v.chunks(h * d).map(|p| rows(p, h)).collect())
@@ -148,7 +174,7 @@ impl DtampAgent {
         let (b, d) = (g0.len(), g0[0].len());
         let (h, dev) = (self.policy.nn.diffusion.horizon, &self.policy.device);
         let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, d]), dev);
-        let line = crate::nn::dtamp::straight_line(t(g0), t(goal), h, self.policy.nn.half_dim());
+        let line = self.snapped(crate::nn::dtamp::straight_line(t(g0), t(goal), h, self.policy.nn.half_dim()));
         let v = to_vec(line.reshape([b * (h - 1), d]))?;
         Ok(v.chunks((h - 1) * d).map(|p| rows(p, h - 1)).collect())
     }

@@ -82,6 +82,9 @@ pub fn make_agent(s: &Setup) -> Result<Built> {
             if s.kind == AgentKind::DtampRecorded {
                 agent = agent.with_recorded(recorded_milestones(s.ds, s.pairs, nn.obs, e.skill_duration)?);
             }
+            if e.snap_milestones {
+                agent = agent.with_bank(&training_frames(s.ds, nn.obs, SNAP_STRIDE)?)?;
+            }
             Built { agent: Box::new(agent), nn: Some(nn), run_eval: Some(run_cfg.eval) }
         }
     })
@@ -104,6 +107,24 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) 
         | AgentKind::Zero => PlanMode::Once,
     };
     DtampAgent::new(policy, planner, TrackerParams::of(e), mode, e.skill_action, seed, label)
+}
+
+/// `eval.snap_milestones`: every this many-th training frame is a milestone a plan can snap to.
+pub const SNAP_STRIDE: usize = 4;
+
+/// Every `stride`-th frame of the training episodes (not the validation play the pairs come from).
+pub fn training_frames(ds: &Dataset, mode: crate::nn::config::ObsMode, stride: usize) -> Result<Vec<Observation>> {
+    let frames: Vec<usize> = ds
+        .meta
+        .episodes
+        .iter()
+        .filter(|e| !e.validation)
+        .flat_map(|e| (e.start..e.start + e.len).step_by(stride.max(1)))
+        .collect();
+    if frames.is_empty() {
+        bail!("{}: no training episodes to snap milestones to", ds.dir.display());
+    }
+    frames.into_iter().map(|f| recorded_observation(ds, mode, f)).collect()
 }
 
 /// Each pair's recorded frames start + kD (k ≥ 1, before its end) as milestone observations, in

@@ -132,6 +132,10 @@ pub struct PlannerOverrides {
     /// How the skill decoder's output becomes an action (default: eval.skill_action).
     #[arg(long, value_enum)]
     pub skill_action: Option<SkillAction>,
+    /// Planned milestones snapped to the nearest training frame's code, on or off (default:
+    /// eval.snap_milestones).
+    #[arg(long, value_parser = on_off)]
+    pub snap_milestones: Option<bool>,
 }
 
 /// `on` / `off` for a boolean flag.
@@ -185,6 +189,9 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     }
     if let Some(r) = p.milestone_rule {
         e.milestone_rule = r;
+    }
+    if let Some(s) = p.snap_milestones {
+        e.snap_milestones = s;
     }
     if let Some(n) = o.rollouts {
         e.rollouts = Some(n);
@@ -357,6 +364,9 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
     }
     if e.milestone_rule != run.milestone_rule {
         v.push(format!("{:?} milestone rule", e.milestone_rule).to_lowercase());
+    }
+    if e.snap_milestones != run.snap_milestones {
+        v.push(if e.snap_milestones { "snapped to the data" } else { "not snapped" }.into());
     }
     v.extend(skill_action_variant(e, run));
     v

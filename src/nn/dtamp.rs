@@ -295,10 +295,49 @@ impl Trainer<Dtamp> {
     }
 }
 
+/// Each row of `m` (M, D) replaced by its nearest row of `bank` (N, D) in squared L2 (`bank` is
+/// searched in chunks of rows, so no (M, N) matrix larger than `M × 8192` is made).
+pub fn snap_to_bank(m: Tensor<2>, bank: &Tensor<2>) -> Tensor<2> {
+    let [n, _] = bank.dims();
+    let m2 = m.clone().powi_scalar(2).sum_dim(1);
+    let (mut best_d, mut best_i): (Option<Tensor<2>>, Option<Tensor<2, Int>>) = (None, None);
+    const CHUNK: usize = 8192;
+    for start in (0..n).step_by(CHUNK) {
+        let b = bank.clone().narrow(0, start, CHUNK.min(n - start));
+        let b2 = b.clone().powi_scalar(2).sum_dim(1).transpose();
+        let d = m2.clone() + b2 - m.clone().matmul(b.transpose()).mul_scalar(2.0);
+        let (dmin, imin) = d.min_dim_with_indices(1);
+        let imin = imin.add_scalar(start as i64);
+        (best_d, best_i) = match (best_d, best_i) {
+            (Some(bd), Some(bi)) => {
+                let better = dmin.clone().lower(bd.clone());
+                (Some(bd.mask_where(better.clone(), dmin)), Some(bi.mask_where(better, imin)))
+            }
+            _ => (Some(dmin), Some(imin)),
+        };
+    }
+    let idx = best_i.expect("a non-empty bank").squeeze_dim::<1>(1);
+    bank.clone().select(0, idx)
+}
+
 #[cfg(test)]
 mod straight_tests {
-    use super::straight_line;
+    use super::{snap_to_bank, straight_line};
     use burn::prelude::*;
+
+    #[test]
+    fn snapping_picks_the_nearest_bank_row_across_chunks() {
+        let dev = Device::default();
+        // 10 000 bank rows (two chunks), all far but row 3 (2, 0), row 9 000 (10, 0) and row 9 001
+        // (10, 1): the nearest of (2.4, 0.5) is row 3 (first chunk), of (9.8, 0.1) row 9 000 (second).
+        let mut bank: Vec<f32> = (0..10_000).flat_map(|i| [100.0 + i as f32, 100.0]).collect();
+        bank[6..8].copy_from_slice(&[2.0, 0.0]);
+        bank[18_000..18_004].copy_from_slice(&[10.0, 0.0, 10.0, 1.0]);
+        let bank = Tensor::<2>::from_data(TensorData::new(bank, [10_000, 2]), &dev);
+        let m = Tensor::<2>::from_data(TensorData::new(vec![2.4f32, 0.5, 9.8, 0.1], [2, 2]), &dev);
+        let s: Vec<f32> = snap_to_bank(m, &bank).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(s, vec![2.0, 0.0, 10.0, 0.0]);
+    }
 
     #[test]
     fn the_straight_line_plan_ends_at_the_goal_with_unit_halves() {
