@@ -156,18 +156,25 @@ pub fn run_some_rollouts(
     show_progress: bool,
     on_done: &mut dyn FnMut(usize, &RolloutRecord) -> Result<()>,
 ) -> Result<Vec<(usize, RolloutRecord)>> {
-    with_cpu_threads(cfg.eval.torch_threads, || rollouts(cfg, ds, specs, todo, agent, show_progress, on_done))
+    let batch = Batch { cfg, ds, specs, todo, show_progress };
+    with_cpu_threads(cfg.eval.torch_threads, || rollouts(batch, agent, on_done))
+}
+
+/// What [`rollouts`] runs (the arguments of [`run_some_rollouts`]).
+struct Batch<'a> {
+    cfg: &'a Config,
+    ds: &'a Dataset,
+    specs: &'a [RolloutSpec],
+    todo: &'a [usize],
+    show_progress: bool,
 }
 
 fn rollouts(
-    cfg: &Config,
-    ds: &Dataset,
-    specs: &[RolloutSpec],
-    todo: &[usize],
+    batch: Batch<'_>,
     agent: &mut dyn Agent,
-    show_progress: bool,
     on_done: &mut dyn FnMut(usize, &RolloutRecord) -> Result<()>,
 ) -> Result<Vec<(usize, RolloutRecord)>> {
+    let Batch { cfg, ds, specs, todo, show_progress } = batch;
     let e = &cfg.eval;
     // Rendering costs most of a state agent's rollout: only rollouts whose agent looks at images,
     // or whose frames are kept for a GIF, render (`size` 0 = no image).
