@@ -282,4 +282,25 @@ fn an_interrupted_evaluation_resumes_from_its_journal_to_the_uninterrupted_repor
     let err = format!("{:#}", eval(&out).unwrap_err());
     assert!(err.contains("holds the rollouts of another evaluation"), "{err}");
     assert_eq!(std::fs::read_to_string(&journal).unwrap(), "{\"label\":\"something else\"}\n");
+
+    // The planner probe into a folder another process writes is refused before its updates.
+    let probe_out = root.join("probe");
+    held_lock(&probe_out, "probe-planner");
+    let err = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
+        target: dtamp::run::ProbeTarget { run: run.clone(), dataset: None, out: Some(probe_out.clone()) },
+        steps: 100_000,
+        lr: None,
+        batch: None,
+        fresh: false,
+        unet_dim: None,
+        latent_scale: None,
+        prediction: None,
+        sequences: 4,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    })
+    .unwrap_err();
+    assert!(format!("{err:#}").contains("in use by process"), "{err:#}");
+    assert!(!probe_out.join("report.md").exists());
 }

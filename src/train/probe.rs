@@ -175,6 +175,9 @@ fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> 
 pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let cfg = run_config(&o.target.run)?;
     let out = o.target.out_dir("probe-planner")?;
+    // Locked (and so proven writable) before the updates, not found read-only after them.
+    let _lock = crate::util::lock::FolderLock::acquire(&out, "probe-planner")
+        .with_context(|| format!("the probe's output folder {}", out.display()))?;
     if !cfg.train.method.trains_dtamp() {
         bail!("{}: a {} run has no planner", o.target.run.display(), cfg.train.method.name());
     }
