@@ -69,15 +69,12 @@ impl SlotRngs {
         self.rngs[slot] = r;
     }
 
-    /// Runs `f` with the generators of `slots`, in that order, as per-row noise.
+    /// Runs `f` with the generators of `slots`, in that order, as per-row noise (borrowed in place:
+    /// this runs at every step).
     pub fn noise<T>(&mut self, slots: &[usize], f: impl FnOnce(&mut Noise) -> T) -> T {
-        let mut taken: Vec<ChaCha8Rng> =
-            slots.iter().map(|&s| std::mem::replace(&mut self.rngs[s], ChaCha8Rng::seed_from_u64(0))).collect();
-        let out = f(&mut Noise::PerRow(&mut taken));
-        for (&s, r) in slots.iter().zip(taken) {
-            self.rngs[s] = r;
-        }
-        out
+        let mut by_slot: Vec<Option<&mut ChaCha8Rng>> = self.rngs.iter_mut().map(Some).collect();
+        let rows = slots.iter().map(|&s| by_slot[s].take().expect("one row per begun slot")).collect();
+        f(&mut Noise::PerRow(rows))
     }
 }
 

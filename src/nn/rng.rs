@@ -31,7 +31,7 @@ pub fn gaussian_like<const D: usize>(shape: [usize; D], device: &Device, rng: &m
 /// with the draws an uninterrupted one makes).
 pub enum Noise<'a> {
     Shared(&'a mut dyn RngCore),
-    PerRow(&'a mut [rand_chacha::ChaCha8Rng]),
+    PerRow(Vec<&'a mut rand_chacha::ChaCha8Rng>),
 }
 
 impl Noise<'_> {
@@ -41,7 +41,7 @@ impl Noise<'_> {
             Noise::Shared(rng) => draw(rows * per_row, &mut **rng),
             Noise::PerRow(rngs) => {
                 assert_eq!(rngs.len(), rows, "one generator per batch row");
-                rngs.iter_mut().flat_map(|r| draw(per_row, r)).collect()
+                rngs.iter_mut().flat_map(|r| draw(per_row, &mut **r)).collect()
             }
         }
     }
@@ -91,12 +91,15 @@ mod tests {
             t.into_data().try_to_vec::<f32>().unwrap().chunks(6).map(<[f32]>::to_vec).collect()
         };
         // Row 1 of a batch equals the same generator's row alone, whatever shares its batch.
-        let both = rows(Noise::PerRow(&mut gens(&[4, 9])).gaussian([2, 2, 3], &dev));
-        let alone = rows(Noise::PerRow(&mut gens(&[9])).gaussian([1, 2, 3], &dev));
+        let both = rows(Noise::PerRow(gens(&[4, 9]).iter_mut().collect()).gaussian([2, 2, 3], &dev));
+        let alone = rows(Noise::PerRow(gens(&[9]).iter_mut().collect()).gaussian([1, 2, 3], &dev));
         assert_eq!(both[1], alone[0]);
         assert_ne!(both[0], both[1]);
-        let u =
-            Noise::PerRow(&mut gens(&[4, 9])).uniform([2, 5], 0.25, 0.5, &dev).into_data().try_to_vec::<f32>().unwrap();
+        let u = Noise::PerRow(gens(&[4, 9]).iter_mut().collect())
+            .uniform([2, 5], 0.25, 0.5, &dev)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert!(u.iter().all(|&x| (0.25..0.5).contains(&x)), "{u:?}");
         // A shared generator draws the whole batch in order, as gaussian_like does.
         let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(3);
