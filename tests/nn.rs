@@ -3,7 +3,7 @@
 use burn::module::Module;
 use burn::prelude::*;
 use dtamp::data::features::ROBOT_FEATURES as ROBOT_OBS_DIM;
-use dtamp::nn::config::{NnConfig, ObsMode, PlannerConfig, Prediction, SamplerKind, UnetConfig};
+use dtamp::nn::config::{NnConfig, ObsMode, PlanCondition, PlannerConfig, Prediction, SamplerKind, UnetConfig};
 use dtamp::nn::device::DeviceSpec;
 use dtamp::nn::diffusion::planner::Planner;
 use dtamp::nn::diffusion::unet::TemporalUnet;
@@ -301,18 +301,22 @@ fn dml_mode_picks_the_likeliest_component_and_samples_follow_the_mixture() {
 fn inpainted_endpoints_stay_exact_through_sampling() {
     let cfg = NnConfig::tiny();
     let device = cpu();
-    let planner = Planner::from_config(&cfg, &device);
     let mut r = rng(6);
     let g0 = gaussian_like([3, cfg.goal_dim], &device, &mut r);
     let g1 = gaussian_like([3, cfg.goal_dim], &device, &mut r);
-    for sampler in [SamplerKind::Ddpm, SamplerKind::Ddim, SamplerKind::PaperEq10] {
-        for guidance in [false, true] {
-            let opts = PlannerConfig { sampler, guidance, ddim_eta: 0.5, ..cfg.planner.clone() };
-            let x = planner.sample(g0.clone(), g1.clone(), &opts, &mut Noise::Shared(&mut r)).unwrap();
-            let h = cfg.diffusion.horizon;
-            assert_eq!(x.dims(), [3, h, cfg.goal_dim]);
-            assert_eq!(to_vec(x.clone().narrow(1, 0, 1)), to_vec(g0.clone()), "{sampler:?} row 0");
-            assert_eq!(to_vec(x.narrow(1, h - 1, 1)), to_vec(g1.clone()), "{sampler:?} row H−1");
+    for condition in [PlanCondition::Inpaint, PlanCondition::Concat, PlanCondition::Residual] {
+        let mut cfg = cfg.clone();
+        cfg.diffusion.condition = condition;
+        let planner = Planner::from_config(&cfg, &device);
+        for sampler in [SamplerKind::Ddpm, SamplerKind::Ddim, SamplerKind::PaperEq10] {
+            for guidance in [false, true] {
+                let opts = PlannerConfig { sampler, guidance, ddim_eta: 0.5, ..cfg.planner.clone() };
+                let x = planner.sample(g0.clone(), g1.clone(), &opts, &mut Noise::Shared(&mut r)).unwrap();
+                let h = cfg.diffusion.horizon;
+                assert_eq!(x.dims(), [3, h, cfg.goal_dim]);
+                assert_eq!(to_vec(x.clone().narrow(1, 0, 1)), to_vec(g0.clone()), "{condition:?} {sampler:?} row 0");
+                assert_eq!(to_vec(x.narrow(1, h - 1, 1)), to_vec(g1.clone()), "{condition:?} {sampler:?} row H−1");
+            }
         }
     }
 }
@@ -396,7 +400,24 @@ fn x0_prediction_planner_learns_paths_and_guidance_shortens_them() {
     planner_learns_paths(Prediction::X0);
 }
 
+/// The same with the network predicting v = √ᾱ ε − √(1 − ᾱ) x_0 (`diffusion.prediction = "v"`).
+#[test]
+fn v_prediction_planner_learns_paths_and_guidance_shortens_them() {
+    planner_learns_paths(Prediction::V);
+}
+
+/// The same with x_0 prediction on the deviation from the straight line between the endpoints,
+/// which ε_θ reads as input channels (`diffusion.condition = "residual"`).
+#[test]
+fn residual_planner_learns_paths_and_guidance_shortens_them() {
+    planner_learns_paths_with(Prediction::X0, PlanCondition::Residual);
+}
+
 fn planner_learns_paths(prediction: Prediction) {
+    planner_learns_paths_with(prediction, PlanCondition::Inpaint)
+}
+
+fn planner_learns_paths_with(prediction: Prediction, condition: PlanCondition) {
     let unet = UnetConfig {
         dim: 32,
         dim_mults: vec![1, 2],
@@ -407,7 +428,7 @@ fn planner_learns_paths(prediction: Prediction) {
     };
     let device = train_device();
     let mut r = rng(7);
-    let planner = Planner::new(&unet, 2, H, 300, 0.008, &device).with_prediction(prediction);
+    let planner = Planner::conditioned(&unet, 2, H, 300, 0.008, condition, &device).with_prediction(prediction);
     let mut trainer = Trainer::new(planner, 2e-3, 1e-8, 0.0);
     for _ in 0..300 {
         let (x, d) = path_batch(64, &device, &mut r);
@@ -445,7 +466,7 @@ fn planner_learns_paths(prediction: Prediction) {
         ..base.clone()
     });
     eprintln!(
-        "{prediction:?}: DDPM-300 err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
+        "{prediction:?} {condition:?}: DDPM-300 err {ddpm_err:.3} len {ddpm_len:.3}; DDIM-10 err {ddim_err:.3} len {ddim_len:.3}; \
          DDPM guided Δ=0.5: err {short_err:.3} len {short_len:.3}; DDIM guided Δ=1: len {long_len:.3}"
     );
     // Straight paths have length ≈ 2.0; the family spans ≈ 2.0 … 2.9. An untrained ε_θ gives errors ≫ 1.
@@ -457,6 +478,10 @@ fn planner_learns_paths(prediction: Prediction) {
     assert!(short_err < 0.08, "guided samples are {short_err} away from the data");
     assert!(short_len < ddpm_len - 0.05, "guidance toward small Δ: {short_len} vs unguided {ddpm_len}");
     assert!(long_len > ddpm_len + 0.05, "guidance toward large Δ: {long_len} vs unguided {ddpm_len}");
+    // On the straight line's deviation the same budget lands ≈ 5× closer (0.006 against 0.033 inpainted).
+    if condition == PlanCondition::Residual {
+        assert!(ddpm_err < 0.02, "residual DDPM samples are {ddpm_err} away from the data");
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -166,9 +166,10 @@ pub struct DiffusionConfig {
     /// so its entries are ≈ 1/√d; s = √d brings them to unit scale.
     #[serde(default = "one")]
     pub latent_scale: f64,
-    /// What ε_θ's network outputs: "epsilon" (the reference, `predict_epsilon=True`) or "x0" (the
-    /// clean sequence, Diffuser's `predict_epsilon=False`; ours for DTAMP). The loss is the squared
-    /// error of that output; sampling converts an x̂_0 output to ε̂, so every sampler works with both.
+    /// What ε_θ's network outputs: "epsilon" (the reference, `predict_epsilon=True`), "x0" (the
+    /// clean sequence, Diffuser's `predict_epsilon=False`) or "v" (ours). The loss is the squared
+    /// error of that output; sampling converts an x̂_0 or v̂ output to ε̂, so every sampler works
+    /// with all three.
     #[serde(default)]
     pub prediction: Prediction,
     /// Goal-padded sequences for the planner-only stage (ours; the reference: false). Each training
@@ -177,6 +178,30 @@ pub struct DiffusionConfig {
     /// shape of an evaluation pair's recorded milestones — instead of always spanning (H−1)·Δ steps.
     #[serde(default)]
     pub goal_padding: bool,
+    /// How ε_θ sees g_0 and g_goal: "inpaint" (the reference: rows 0 and H−1 only), "concat" (ours:
+    /// also as input channels of every row) or "residual" (ours: "concat", and the diffusion runs on
+    /// the deviation from the straight line g_0 → g_goal, so what stays put between start and goal
+    /// is 0 to the network instead of a value to carry across the sequence).
+    #[serde(default)]
+    pub condition: PlanCondition,
+}
+
+/// `diffusion.condition`.
+#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum PlanCondition {
+    #[default]
+    Inpaint,
+    Concat,
+    Residual,
+}
+
+impl PlanCondition {
+    /// Whether g_0 and g_goal are input channels of every row.
+    pub fn concatenates(self) -> bool {
+        self != PlanCondition::Inpaint
+    }
 }
 
 /// The network's target in the diffusion loss (`diffusion.prediction`).
@@ -189,6 +214,10 @@ pub enum Prediction {
     Epsilon,
     /// x_0 = the clean milestone sequence.
     X0,
+    /// v = √ᾱ_n ε − √(1 − ᾱ_n) x_0 (Salimans & Ho 2022; ours): x̂_0 = √ᾱ_n x_n − √(1 − ᾱ_n) v̂ is
+    /// ≈ x_n at low noise (what an x_0 network must rebuild through the U-Net's bottleneck) and
+    /// ≈ −v̂ at high noise (where ε̂ errors blow up).
+    V,
 }
 
 impl Prediction {
@@ -197,6 +226,7 @@ impl Prediction {
         match self {
             Prediction::Epsilon => "epsilon",
             Prediction::X0 => "x0",
+            Prediction::V => "v",
         }
     }
 }

@@ -9,7 +9,7 @@ use crate::data::augment::AugmentConfig;
 use crate::data::batch::{play_data, sampler_config};
 use crate::data::sampler::Sampler;
 use crate::data::store::Dataset;
-use crate::nn::config::{NnConfig, PlannerConfig, Prediction};
+use crate::nn::config::{NnConfig, PlanCondition, PlannerConfig, Prediction};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::normalize_halves;
 use crate::nn::rng::Noise;
@@ -56,9 +56,17 @@ pub struct ProbeOpts {
     /// `diffusion.prediction` of that fresh U-Net (default: the run's); implies `--fresh`.
     #[arg(long, value_enum)]
     pub prediction: Option<Prediction>,
+    /// `diffusion.condition` of that fresh U-Net (default: the run's); implies `--fresh`.
+    #[arg(long, value_enum)]
+    pub condition: Option<PlanCondition>,
     /// Held-out sequences (validation episodes) measured.
     #[arg(long, default_value_t = 64)]
     pub sequences: usize,
+    /// Pad the held-out sequences to their goal as `diffusion.goal_padding` pads the training ones
+    /// (each reaches its goal after k ~ U{1 … H−1} intervals and holds it): does the planner infer
+    /// when the goal is reached?
+    #[arg(long)]
+    pub goal_padded: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Set by the caller (the command line parses `--device`).
@@ -73,12 +81,23 @@ pub struct ProbeOpts {
 pub struct PlanStats {
     /// ε-prediction loss (mean over noise draws).
     pub diffusion_loss: f64,
+    /// (diffusion step n, the loss at n) at a few fixed noise levels.
+    pub loss_by_level: Vec<(usize, f64)>,
     /// Mean ‖ĝ_k − g_k‖² over interior milestones k = 1 … H−2.
     pub aligned: f64,
     /// Mean over interior ĝ_k of min_j ‖ĝ_k − g_j‖² (j over the sequence's interior milestones).
     pub nearest: f64,
     /// Fraction of interior ĝ_k with ‖ĝ_k − g_k‖² < δ.
     pub within_delta: f64,
+    /// Mean k̂ − k in rows: k is the first row of a held-out sequence equal to its goal, k̂ the first
+    /// row of the plan within half the true spacing of g_goal (H − 1 when none). Negative: the plan
+    /// arrives early.
+    pub goal_row_bias: f64,
+    /// Mean |k̂ − k| in rows.
+    pub goal_row_error: f64,
+    /// The same plan distances when the planner is told each sequence's true Δ (a Δ-conditioned
+    /// U-Net only): how much of the error is not knowing the plan's length.
+    pub given_delta: Option<Box<PlanStats>>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -87,8 +106,10 @@ pub struct ProbeReport {
     pub sequences: usize,
     /// δ of the run's evaluation.
     pub delta: f64,
-    /// Mean true spacing ‖g_{k+1} − g_k‖².
+    /// Mean true spacing ‖g_{k+1} − g_k‖² (over consecutive rows that differ).
     pub spacing: f64,
+    /// Whether the held-out sequences were padded to their goal (`--goal-padded`).
+    pub goal_padded: bool,
     /// The renormalised straight line between g_0 and g_{H−1} (no loss).
     pub straight_line: PlanStats,
     /// The run's planner.
@@ -104,6 +125,8 @@ pub struct ProbeReport {
     pub latent_scale: f64,
     /// `diffusion.prediction` of the probed U-Net (its diffusion loss is the error of that output).
     pub prediction: Prediction,
+    /// `diffusion.condition` of the probed U-Net.
+    pub condition: PlanCondition,
     /// (update, training loss) every 50 updates.
     pub losses: Vec<(usize, f64)>,
 }
@@ -133,6 +156,25 @@ struct HeldOut {
     g: Tensor<3>,
     host: Vec<f32>,
     delta: Tensor<1>,
+    /// Per sequence: the first row equal to its goal (H − 1 unless goal-padded).
+    goal_rows: Vec<usize>,
+    /// Mean true spacing of consecutive rows that differ.
+    spacing: f64,
+}
+
+/// Mean k̂ − k and |k̂ − k| of plans (B, H − 2 interior rows, D) against the sequences' goal rows.
+fn goal_rows(plan: &[f32], set: &HeldOut, b: usize, h: usize, d: usize) -> (f64, f64) {
+    let (mut bias, mut error) = (0.0, 0.0);
+    for i in 0..b {
+        let goal = &set.host[(i * h + h - 1) * d..][..d];
+        let k_hat = (1..h - 1)
+            .find(|&j| sq_dist(&plan[(i * (h - 2) + j - 1) * d..][..d], goal) < 0.5 * set.spacing)
+            .unwrap_or(h - 1);
+        let diff = k_hat as f64 - set.goal_rows[i] as f64;
+        bias += diff;
+        error += diff.abs();
+    }
+    (bias / b as f64, error / b as f64)
 }
 
 fn measure(
@@ -151,13 +193,43 @@ fn measure(
         let l = planner.loss(set.g.clone(), Some(set.delta.clone()), &mut rng)?;
         loss += l.into_scalar::<f32>() as f64 / draws as f64;
     }
+    // The loss at fixed noise levels: how well each stage of the reverse chain is learned.
+    let n_steps = planner.schedule().len();
+    let mut by_level = Vec::new();
+    for q in [0.0, 0.1, 0.25, 0.5, 0.75, 0.95] {
+        let n = ((q * n_steps as f64) as usize).min(n_steps - 1);
+        let mut l = 0.0;
+        for _ in 0..draws {
+            let v = planner.loss_at(set.g.clone(), Some(set.delta.clone()), &vec![n; b], &mut rng)?;
+            l += v.into_scalar::<f32>() as f64 / draws as f64;
+        }
+        by_level.push((n, l));
+    }
     let g0 = set.g.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
     let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
-    let x = planner.sample(g0, g1, opts, &mut Noise::Shared(&mut rng))?;
-    let plan = normalize_halves(x.narrow(1, 1, h - 2), nn.half_dim());
-    let plan = to_vec(plan.reshape([b * (h - 2), d]))?;
-    let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
-    Ok(PlanStats { diffusion_loss: loss, aligned, nearest, within_delta })
+    let stats = |x: Tensor<3>, given_delta| -> Result<PlanStats> {
+        let plan = normalize_halves(x.narrow(1, 1, h - 2), nn.half_dim());
+        let plan = to_vec(plan.reshape([b * (h - 2), d]))?;
+        let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
+        let (goal_row_bias, goal_row_error) = goal_rows(&plan, set, b, h, d);
+        Ok(PlanStats {
+            diffusion_loss: loss,
+            loss_by_level: by_level.clone(),
+            aligned,
+            nearest,
+            within_delta,
+            goal_row_bias,
+            goal_row_error,
+            given_delta,
+        })
+    };
+    let given_delta = if planner.unet().is_delta_conditioned() {
+        let x = planner.sample_at(g0.clone(), g1.clone(), Some(set.delta.clone()), opts, &mut Noise::Shared(&mut rng))?;
+        Some(Box::new(stats(x, None)?))
+    } else {
+        None
+    };
+    stats(planner.sample(g0, g1, opts, &mut Noise::Shared(&mut rng))?, given_delta)
 }
 
 /// The straight line from g_0 to g_{H−1}, each half renormalised.
@@ -168,7 +240,17 @@ fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> 
     let line = crate::nn::dtamp::straight_line(g0, g1, h, nn.half_dim()).narrow(1, 0, h - 2);
     let plan = to_vec(line.reshape([b * (h - 2), d]))?;
     let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
-    Ok(PlanStats { diffusion_loss: f64::NAN, aligned, nearest, within_delta })
+    let (goal_row_bias, goal_row_error) = goal_rows(&plan, set, b, h, d);
+    Ok(PlanStats {
+        diffusion_loss: f64::NAN,
+        loss_by_level: Vec::new(),
+        aligned,
+        nearest,
+        within_delta,
+        goal_row_bias,
+        goal_row_error,
+        given_delta: None,
+    })
 }
 
 /// Runs the probe and writes `report.{md,json}` and `loss.png` into the output folder.
@@ -218,24 +300,33 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let val_codes = Codes::encode(&model, &nn, &val_sampler, val_data.frames(), &o.device)?;
 
     let h = nn.diffusion.horizon;
-    let (frames, deltas) = val_sampler.next_sequences();
+    let (mut frames, deltas) = val_sampler.next_sequences();
+    if o.goal_padded {
+        crate::train::codes::pad_to_goal(&mut frames, h, &mut ChaCha8Rng::seed_from_u64(o.seed ^ 0x53));
+    }
+    let goal_rows: Vec<usize> =
+        frames.chunks(h).map(|seq| seq.iter().position(|&f| f == seq[h - 1]).expect("the goal row")).collect();
     let g = val_codes.gather(&frames, h, &o.device);
     let host = to_vec(g.clone().reshape([o.sequences * h, nn.goal_dim]))?;
-    let set = HeldOut { g, host, delta: delta_tensor(&deltas, nn.diffusion.delta_max, &o.device) };
     let d = nn.goal_dim;
-    let spacing = (0..o.sequences)
+    let steps: Vec<f64> = (0..o.sequences)
         .flat_map(|i| (0..h - 1).map(move |k| (i, k)))
-        .map(|(i, k)| sq_dist(&set.host[(i * h + k) * d..][..d], &set.host[(i * h + k + 1) * d..][..d]))
-        .sum::<f64>()
-        / (o.sequences * (h - 1)) as f64;
+        .filter(|&(i, k)| frames[i * h + k] != frames[i * h + k + 1])
+        .map(|(i, k)| sq_dist(&host[(i * h + k) * d..][..d], &host[(i * h + k + 1) * d..][..d]))
+        .collect();
+    let spacing = steps.iter().sum::<f64>() / steps.len() as f64;
+    let set =
+        HeldOut { g, host, delta: delta_tensor(&deltas, nn.diffusion.delta_max, &o.device), goal_rows, spacing };
     let plan_opts = cfg.eval.planner(&nn.planner);
     let delta = cfg.eval.delta;
     let straight = straight_line(&set, &nn, delta)?;
-    let fresh = o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some() || o.prediction.is_some();
+    let fresh =
+        o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some() || o.prediction.is_some() || o.condition.is_some();
     let mut fresh_nn = nn.clone();
     fresh_nn.unet.dim = o.unet_dim.unwrap_or(nn.unet.dim);
     fresh_nn.diffusion.latent_scale = o.latent_scale.unwrap_or(nn.diffusion.latent_scale);
     fresh_nn.diffusion.prediction = o.prediction.unwrap_or(nn.diffusion.prediction);
+    fresh_nn.diffusion.condition = o.condition.unwrap_or(nn.diffusion.condition);
     fresh_nn.validate().context("--unet-dim / --latent-scale")?;
     let start = if fresh { Planner::from_config(&fresh_nn, &train_dev) } else { trained.planner };
     let before = measure(&start.valid(), &nn, &plan_opts, &set, delta, o.seed)?;
@@ -269,7 +360,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         run: o.target.run.display().to_string(),
         sequences: o.sequences,
         delta,
-        spacing,
+        spacing: set.spacing,
+        goal_padded: o.goal_padded,
         straight_line: straight,
         before,
         after,
@@ -280,6 +372,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         unet_dim: fresh_nn.unet.dim,
         latent_scale: fresh_nn.diffusion.latent_scale,
         prediction: fresh_nn.diffusion.prediction,
+        condition: fresh_nn.diffusion.condition,
         losses,
     };
     atomic_write(&out.join("report.md"), report.markdown().as_bytes())?;
@@ -305,20 +398,41 @@ impl ProbeReport {
     pub fn markdown(&self) -> String {
         let row = |name: &str, s: &PlanStats| {
             let loss = if s.diffusion_loss.is_finite() { format!("{:.4}", s.diffusion_loss) } else { "–".into() };
-            format!("| {name} | {loss} | {:.3} | {:.3} | {:.1} % |\n", s.aligned, s.nearest, 100.0 * s.within_delta)
+            let cells = |s: &PlanStats| {
+                format!(
+                    "{:.3} | {:.3} | {:.1} % | {:+.2} | {:.2} |",
+                    s.aligned,
+                    s.nearest,
+                    100.0 * s.within_delta,
+                    s.goal_row_bias,
+                    s.goal_row_error
+                )
+            };
+            let mut r = format!("| {name} | {loss} | {} \n", cells(s));
+            if let Some(g) = &s.given_delta {
+                r += &format!("| {name}, told the true Δ | | {} \n", cells(g));
+            }
+            r
         };
         let mut m = format!(
-            "# Planner probe: {}\n\n{} held-out sequences (validation episodes); encoders frozen. True spacing \
-             ‖g_(k+1) − g_k‖² = {:.3}; δ = {}.\n\n| planner | diffusion loss | ‖ĝ_k − g_k‖² | nearest ‖ĝ_k − g_j‖² | within δ |\n|---|---|---|---|---|\n",
-            self.run, self.sequences, self.spacing, self.delta
+            "# Planner probe: {}\n\n{} held-out sequences (validation episodes{}); encoders frozen. True spacing \
+             ‖g_(k+1) − g_k‖² = {:.3}; δ = {}. Goal row: k̂ − k, where k is the first row of a sequence at its \
+             goal and k̂ the first planned row within half the spacing of g_goal.\n\n| planner | diffusion loss | \
+             ‖ĝ_k − g_k‖² | nearest ‖ĝ_k − g_j‖² | within δ | goal row k̂ − k | abs(k̂ − k) |\n|---|---|---|---|---|---|---|\n",
+            self.run,
+            self.sequences,
+            if self.goal_padded { ", padded to their goal" } else { "" },
+            self.spacing,
+            self.delta
         );
         m += &row("straight line g_0 → g_goal (renormalised)", &self.straight_line);
         let name = if self.fresh {
             format!(
-                "fresh U-Net (dim {}, latent scale {}, {} prediction)",
+                "fresh U-Net (dim {}, latent scale {}, {} prediction, {:?} condition)",
                 self.unet_dim,
                 self.latent_scale,
-                self.prediction.name()
+                self.prediction.name(),
+                self.condition
             )
         } else {
             "the run's planner".into()
@@ -326,6 +440,11 @@ impl ProbeReport {
         m += &row(&name, &self.before);
         if let Some(a) = &self.after {
             m += &row(&format!("after {} updates (lr {}, batch {})", self.steps, self.lr, self.batch), a);
+        }
+        let levels = |s: &PlanStats| s.loss_by_level.iter().map(|(n, l)| format!("n = {n}: {l:.4}")).collect::<Vec<_>>();
+        m += &format!("\nDiffusion loss at fixed steps, {}: {}.\n", name, levels(&self.before).join(", "));
+        if let Some(a) = &self.after {
+            m += &format!("After the updates: {}.\n", levels(a).join(", "));
         }
         m
     }

@@ -79,10 +79,15 @@ impl NoiseSchedule {
 
     /// x_n = √ᾱ_n x_0 + √(1−ᾱ_n) ε with one step n per batch element.
     pub fn q_sample(&self, x0: Tensor<3>, eps: Tensor<3>, n: &[usize]) -> Tensor<3> {
-        let device = x0.device();
-        let a = per_sample(n.iter().map(|&k| self.alphas_cumprod[k].sqrt()), &device);
-        let s = per_sample(n.iter().map(|&k| (1.0 - self.alphas_cumprod[k]).sqrt()), &device);
+        let (a, s) = self.coefficients(n, &x0.device());
         x0 * a + eps * s
+    }
+
+    /// (√ᾱ_n, √(1 − ᾱ_n)) per sample, each (B, 1, 1).
+    pub fn coefficients(&self, n: &[usize], device: &Device) -> (Tensor<3>, Tensor<3>) {
+        let a = per_sample(n.iter().map(|&k| self.alphas_cumprod[k].sqrt()), device);
+        let s = per_sample(n.iter().map(|&k| (1.0 - self.alphas_cumprod[k]).sqrt()), device);
+        (a, s)
     }
 
     /// x̂_0 from x_n and ε̂ at one step n (no clamp).

@@ -3,7 +3,7 @@
 //!
 //! (Design notes: docs/design.md, "Module notes", `nn/diffusion/planner.rs`.)
 
-use crate::nn::config::{NnConfig, PlannerConfig, Prediction, UnetConfig};
+use crate::nn::config::{NnConfig, PlanCondition, PlannerConfig, Prediction, UnetConfig};
 use crate::nn::diffusion::unet::{DeltaCondition, TemporalUnet};
 use crate::nn::diffusion::{Inpaint, NoiseSchedule, sample, scheduler_for};
 use crate::nn::rng::{Noise, bernoulli_column, gaussian_like};
@@ -23,10 +23,14 @@ pub struct Planner {
     /// The network's output: ε̂ (the reference) or x̂_0 (`diffusion.prediction`).
     #[module(skip)]
     prediction: Prediction,
+    /// How ε_θ sees g_0 and g_goal (`diffusion.condition`).
+    #[module(skip)]
+    condition: PlanCondition,
 }
 
 impl Planner {
-    /// A planner over sequences of `horizon` latents of size `transition_dim`, with N = `steps`.
+    /// A planner over sequences of `horizon` latents of size `transition_dim`, with N = `steps`,
+    /// conditioned by inpainting (the reference).
     pub fn new(
         unet: &UnetConfig,
         transition_dim: usize,
@@ -35,13 +39,28 @@ impl Planner {
         cosine_s: f64,
         device: &Device,
     ) -> Planner {
+        Planner::conditioned(unet, transition_dim, horizon, steps, cosine_s, PlanCondition::Inpaint, device)
+    }
+
+    /// [`Planner::new`] with ε_θ seeing g_0 and g_goal as `condition` says.
+    pub fn conditioned(
+        unet: &UnetConfig,
+        transition_dim: usize,
+        horizon: usize,
+        steps: usize,
+        cosine_s: f64,
+        condition: PlanCondition,
+        device: &Device,
+    ) -> Planner {
+        let context = if condition.concatenates() { 2 * transition_dim } else { 0 };
         Planner {
-            unet: TemporalUnet::new(unet, transition_dim, device),
+            unet: TemporalUnet::with_context(unet, transition_dim, context, device),
             schedule: NoiseSchedule::cosine(steps, cosine_s),
             horizon,
             condition_dropout: unet.condition_dropout,
             latent_scale: 1.0,
             prediction: Prediction::Epsilon,
+            condition,
         }
     }
 
@@ -62,13 +81,17 @@ impl Planner {
     /// The planner over D-dimensional milestones described by `nn`.
     pub fn from_config(nn: &NnConfig, device: &Device) -> Planner {
         let d = &nn.diffusion;
-        Planner::new(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, device)
+        Planner::conditioned(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, d.condition, device)
             .with_latent_scale(d.latent_scale)
             .with_prediction(d.prediction)
     }
 
     pub fn schedule(&self) -> &NoiseSchedule {
         &self.schedule
+    }
+
+    pub fn unet(&self) -> &TemporalUnet {
+        &self.unet
     }
 
     pub fn horizon(&self) -> usize {
@@ -79,17 +102,38 @@ impl Planner {
     /// of ε̂ against ε (or of x̂_0 against g with `Prediction::X0`) over the free rows. `delta` (B)
     /// is Δ/Δ_max of each sequence; required iff the U-Net is Δ-conditioned.
     pub fn loss(&self, g: Tensor<3>, delta: Option<Tensor<1>>, rng: &mut impl Rng) -> Result<Tensor<1>> {
+        let steps: Vec<usize> = (0..g.dims()[0]).map(|_| rng.random_range(0..self.schedule.len())).collect();
+        self.loss_at(g, delta, &steps, rng)
+    }
+
+    /// [`Planner::loss`] at the given diffusion step of each sequence (B).
+    pub fn loss_at(
+        &self,
+        g: Tensor<3>,
+        delta: Option<Tensor<1>>,
+        steps: &[usize],
+        rng: &mut impl Rng,
+    ) -> Result<Tensor<1>> {
         let [b, h, c] = g.dims();
         if h != self.horizon {
             bail!("diffusion loss: sequences have {h} rows but diffusion.horizon = {}", self.horizon);
         }
+        if steps.len() != b || steps.iter().any(|&n| n >= self.schedule.len()) {
+            bail!("diffusion loss: {} steps for {b} sequences, each below N = {}", steps.len(), self.schedule.len());
+        }
         let device = g.device();
         let g = g.mul_scalar(self.latent_scale);
-        let steps: Vec<usize> = (0..b).map(|_| rng.random_range(0..self.schedule.len())).collect();
+        let (g0, g1) = (row(&g, 0), row(&g, h - 1));
+        let context = self.context(&g0, &g1);
+        // What is diffused: g itself, or its deviation from the straight line g_0 → g_goal.
+        let g = match self.condition {
+            PlanCondition::Residual => g - line(&g0, &g1, h),
+            PlanCondition::Inpaint | PlanCondition::Concat => g,
+        };
         let inpaint = endpoints_of(&g);
         let free = inpaint.free_mask(h, &device);
         let eps = gaussian_like([b, h, c], &device, rng) * free.clone();
-        let x = inpaint.apply(self.schedule.q_sample(g.clone(), eps.clone(), &steps));
+        let x = inpaint.apply(self.schedule.q_sample(g.clone(), eps.clone(), steps));
         let cond = match (self.unet.is_delta_conditioned(), delta) {
             (true, Some(value)) => Some(DeltaCondition {
                 value: value.unsqueeze_dim(1),
@@ -99,10 +143,14 @@ impl Planner {
             (false, _) => None,
         };
         let n = Tensor::<1>::from_data(TensorData::new(steps.iter().map(|&k| k as f32).collect(), [b]), &device);
-        let out = self.unet.forward(x, n, cond.as_ref()) * free.clone();
+        let out = self.unet.forward(with_context(x, context.as_ref()), n, cond.as_ref()) * free.clone();
         let target = match self.prediction {
             Prediction::Epsilon => eps,
             Prediction::X0 => g * free,
+            Prediction::V => {
+                let (a, s) = self.schedule.coefficients(steps, &device);
+                eps * a - g * s * free
+            }
         };
         Ok((out - target).powi_scalar(2).mean())
     }
@@ -116,28 +164,67 @@ impl Planner {
         opts: &PlannerConfig,
         noise: &mut Noise,
     ) -> Result<Tensor<3>> {
+        self.sample_at(g0, g_goal, None, opts, noise)
+    }
+
+    /// [`Planner::sample`] with an optional Δ/Δ_max per row (B) in place of `planner.delta_target`:
+    /// with it, ε̂ is conditioned on each row's Δ (mixed with the unconditional ε̂ by β when
+    /// `planner.guidance` is on, purely conditional otherwise).
+    pub fn sample_at(
+        &self,
+        g0: Tensor<2>,
+        g_goal: Tensor<2>,
+        delta: Option<Tensor<1>>,
+        opts: &PlannerConfig,
+        noise: &mut Noise,
+    ) -> Result<Tensor<3>> {
         let [b, c] = g0.dims();
         let device = g0.device();
-        if opts.guidance && !self.unet.is_delta_conditioned() {
-            bail!("planner.guidance needs a U-Net trained with unet.delta_condition = true");
+        if (opts.guidance || delta.is_some()) && !self.unet.is_delta_conditioned() {
+            bail!("planner.guidance and a planned Δ need a U-Net trained with unet.delta_condition = true");
+        }
+        if let Some(d) = &delta
+            && d.dims()[0] != b
+        {
+            bail!("planner: {} Δ values for {b} sequences", d.dims()[0]);
         }
         let s = self.latent_scale;
         let scaled = PlannerConfig { clip_x0: opts.clip_x0 * s, ..opts.clone() };
         let scheduler = scheduler_for(&self.schedule, opts.sampler, &scaled);
-        let inpaint = Inpaint::endpoints(g0.mul_scalar(s), g_goal.mul_scalar(s), self.horizon);
+        let (g0, g_goal) = (g0.mul_scalar(s), g_goal.mul_scalar(s));
+        let context = self.context(&g0, &g_goal);
+        let base = (self.condition == PlanCondition::Residual).then(|| line(&g0, &g_goal, self.horizon));
+        let inpaint = match &base {
+            Some(_) => Inpaint::endpoints(g0.zeros_like(), g0.zeros_like(), self.horizon),
+            None => Inpaint::endpoints(g0.clone(), g_goal.clone(), self.horizon),
+        };
+        // Purely conditional on the given Δ (no unconditional half to mix with).
+        let given = match (&delta, opts.guidance) {
+            (Some(d), false) => {
+                Some(DeltaCondition { value: d.clone().unsqueeze_dim(1), keep: Tensor::ones([b, 1], &device) })
+            }
+            _ => None,
+        };
+        let target = |device: &Device| match &delta {
+            Some(d) => d.clone().unsqueeze_dim(1),
+            None => Tensor::full([b, 1], opts.delta_target as f32, device),
+        };
         let guided = opts.guidance.then(|| {
             let keep: Vec<f32> = (0..2 * b).map(|i| if i < b { 0.0 } else { 1.0 }).collect();
             DeltaCondition {
-                value: Tensor::full([2 * b, 1], opts.delta_target as f32, &device),
+                value: Tensor::cat(vec![target(&device), target(&device)], 0),
                 keep: Tensor::from_data(TensorData::new(keep, [2 * b, 1]), &device),
             }
         });
         let beta = opts.guidance_beta;
+        let doubled = context.as_ref().map(|c| Tensor::cat(vec![c.clone(), c.clone()], 0));
         let net = |x: Tensor<3>, n: usize| match &guided {
-            None => self.unet.forward(x, Tensor::full([b], n as f32, &device), None),
+            None => {
+                self.unet.forward(with_context(x, context.as_ref()), Tensor::full([b], n as f32, &device), given.as_ref())
+            }
             Some(cond) => {
                 let both = self.unet.forward(
-                    Tensor::cat(vec![x.clone(), x], 0),
+                    with_context(Tensor::cat(vec![x.clone(), x], 0), doubled.as_ref()),
                     Tensor::full([2 * b], n as f32, &device),
                     Some(cond),
                 );
@@ -153,8 +240,48 @@ impl Planner {
                 let ab = self.schedule.alphas_cumprod[n];
                 (x.clone() - net(x, n).mul_scalar(ab.sqrt())).mul_scalar(1.0 / (1.0 - ab).sqrt())
             }
+            // ε̂ = √ᾱ_n v̂ + √(1 − ᾱ_n) x_n.
+            Prediction::V => {
+                let ab = self.schedule.alphas_cumprod[n];
+                net(x.clone(), n).mul_scalar(ab.sqrt()) + x.mul_scalar((1.0 - ab).sqrt())
+            }
         };
-        Ok(sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, noise).div_scalar(s))
+        let x = sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, noise);
+        Ok(match base {
+            // The line's last row is g_0 + (g_goal − g_0) · 1, not g_goal to the bit: set both again.
+            Some(base) => Inpaint::endpoints(g0, g_goal, self.horizon).apply(x + base),
+            None => x,
+        }
+        .div_scalar(s))
+    }
+
+    /// g_0 ‖ g_goal (B, 2C) repeated on every row (B, H, 2C) when ε_θ reads them as channels.
+    fn context(&self, g0: &Tensor<2>, g_goal: &Tensor<2>) -> Option<Tensor<3>> {
+        self.condition.concatenates().then(|| {
+            let [b, c] = g0.dims();
+            Tensor::cat(vec![g0.clone(), g_goal.clone()], 1).unsqueeze_dim::<3>(1).expand([b, self.horizon, 2 * c])
+        })
+    }
+}
+
+/// Row `k` (B, C) of sequences (B, H, C).
+fn row(g: &Tensor<3>, k: usize) -> Tensor<2> {
+    g.clone().narrow(1, k, 1).squeeze_dim(1)
+}
+
+/// The straight line from g_0 to g_goal (each (B, C)) in `h` rows (B, h, C), not renormalised.
+fn line(g0: &Tensor<2>, g_goal: &Tensor<2>, h: usize) -> Tensor<3> {
+    let u: Vec<f32> = (0..h).map(|k| k as f32 / (h - 1) as f32).collect();
+    let u = Tensor::<3>::from_data(TensorData::new(u, [1, h, 1]), &g0.device());
+    let (a, b) = (g0.clone().unsqueeze_dim::<3>(1), g_goal.clone().unsqueeze_dim::<3>(1));
+    a.clone() + (b - a) * u
+}
+
+/// ε_θ's input: x (B, H, C), with the context's channels after its own when there is one.
+fn with_context(x: Tensor<3>, context: Option<&Tensor<3>>) -> Tensor<3> {
+    match context {
+        Some(c) => Tensor::cat(vec![x, c.clone()], 2),
+        None => x,
     }
 }
 

@@ -156,9 +156,16 @@ pub struct TemporalUnet {
 impl TemporalUnet {
     /// ε_θ for sequences of `transition_dim`-sized latents.
     pub fn new(cfg: &UnetConfig, transition_dim: usize, device: &Device) -> TemporalUnet {
+        TemporalUnet::with_context(cfg, transition_dim, 0, device)
+    }
+
+    /// ε_θ whose input rows carry `context_dim` more channels (a condition concatenated to every
+    /// row); it still outputs `transition_dim` channels.
+    pub fn with_context(cfg: &UnetConfig, transition_dim: usize, context_dim: usize, device: &Device) -> TemporalUnet {
         let dim = cfg.dim;
         let embed = if cfg.delta_condition { 2 * dim } else { dim };
-        let dims: Vec<usize> = std::iter::once(transition_dim).chain(cfg.dim_mults.iter().map(|m| dim * m)).collect();
+        let dims: Vec<usize> =
+            std::iter::once(transition_dim + context_dim).chain(cfg.dim_mults.iter().map(|m| dim * m)).collect();
         let in_out: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
         let levels = in_out.len();
         let rtb = |i, o| ResidualTemporalBlock::new(i, o, embed, cfg, device);
