@@ -144,6 +144,17 @@ fn lmp_batch(cfg: &NnConfig, device: &Device, r: &mut ChaCha8Rng) -> LmpBatch {
     }
 }
 
+/// The table's name of a config: the file given on the command line, else the shipped one's name.
+pub fn config_label(given: Option<&std::path::Path>, shipped: &str) -> String {
+    given.map_or_else(|| shipped.to_string(), |p| p.display().to_string())
+}
+
+/// The authors' numbers (measured at the shipped reduced and paper configs) only for the shipped
+/// config: a config given on the command line is not set against them.
+pub fn authors_for(given: Option<&std::path::Path>, theirs: [Option<f64>; 4]) -> [Option<f64>; 4] {
+    if given.is_some() { [None; 4] } else { theirs }
+}
+
 /// Measures one config; `label` names it in the table; `authors` holds the numbers
 /// (DTAMP update, LMP update, DDPM planning, control step) in ms.
 fn bench_config(
@@ -505,12 +516,8 @@ pub fn run(args: &NnBenchArgs) -> Result<BenchReport> {
         None => None,
     };
     let dataset = dataset.as_ref();
-    // A config given on the command line is named by its file, and the authors' numbers (measured at
-    // the shipped reduced and paper configs) are not set against it.
-    let label = |p: &Option<PathBuf>, shipped: &str| {
-        p.as_ref().map_or_else(|| shipped.to_string(), |p| p.display().to_string())
-    };
-    let authors = |p: &Option<PathBuf>, theirs: [Option<f64>; 4]| if p.is_some() { [None; 4] } else { theirs };
+    let label = |p: &Option<PathBuf>, shipped: &str| config_label(p.as_deref(), shipped);
+    let authors = |p: &Option<PathBuf>, theirs: [Option<f64>; 4]| authors_for(p.as_deref(), theirs);
     let mut rows =
         bench_config(&cpu_cfg, &label(&args.config, "cpu.toml"), &spec, args.updates, &cpu_args, [None; 4], dataset)?;
     rows.extend(bench_config(
@@ -566,6 +573,16 @@ pub fn markdown(report: &BenchReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_config_given_on_the_command_line_is_named_by_its_file_and_not_set_against_the_authors() {
+        let theirs = [Some(1180.0), Some(270.0), Some(1800.0), Some(4.3)];
+        assert_eq!(config_label(None, "reduced.toml"), "reduced.toml");
+        assert_eq!(authors_for(None, theirs), theirs);
+        let mine = std::path::Path::new("configs/nn/state.toml");
+        assert_eq!(config_label(Some(mine), "reduced.toml"), "configs/nn/state.toml");
+        assert_eq!(authors_for(Some(mine), theirs), [None; 4]);
+    }
 
     #[test]
     fn reads_the_pytorch_scripts_lines() {

@@ -224,7 +224,8 @@ fn measure(
         })
     };
     let given_delta = if planner.unet().is_delta_conditioned() {
-        let x = planner.sample_at(g0.clone(), g1.clone(), Some(set.delta.clone()), opts, &mut Noise::Shared(&mut rng))?;
+        let x =
+            planner.sample_at(g0.clone(), g1.clone(), Some(set.delta.clone()), opts, &mut Noise::Shared(&mut rng))?;
         Some(Box::new(stats(x, None)?))
     } else {
         None
@@ -315,8 +316,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         .map(|(i, k)| sq_dist(&host[(i * h + k) * d..][..d], &host[(i * h + k + 1) * d..][..d]))
         .collect();
     let spacing = steps.iter().sum::<f64>() / steps.len() as f64;
-    let set =
-        HeldOut { g, host, delta: delta_tensor(&deltas, nn.diffusion.delta_max, &o.device), goal_rows, spacing };
+    let set = HeldOut { g, host, delta: delta_tensor(&deltas, nn.diffusion.delta_max, &o.device), goal_rows, spacing };
     let plan_opts = cfg.eval.planner(&nn.planner);
     let delta = cfg.eval.delta;
     let straight = straight_line(&set, &nn, delta)?;
@@ -441,7 +441,8 @@ impl ProbeReport {
         if let Some(a) = &self.after {
             m += &row(&format!("after {} updates (lr {}, batch {})", self.steps, self.lr, self.batch), a);
         }
-        let levels = |s: &PlanStats| s.loss_by_level.iter().map(|(n, l)| format!("n = {n}: {l:.4}")).collect::<Vec<_>>();
+        let levels =
+            |s: &PlanStats| s.loss_by_level.iter().map(|(n, l)| format!("n = {n}: {l:.4}")).collect::<Vec<_>>();
         m += &format!("\nDiffusion loss at fixed steps, {}: {}.\n", name, levels(&self.before).join(", "));
         if let Some(a) = &self.after {
             m += &format!("After the updates: {}.\n", levels(a).join(", "));

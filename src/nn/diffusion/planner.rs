@@ -219,9 +219,11 @@ impl Planner {
         let beta = opts.guidance_beta;
         let doubled = context.as_ref().map(|c| Tensor::cat(vec![c.clone(), c.clone()], 0));
         let net = |x: Tensor<3>, n: usize| match &guided {
-            None => {
-                self.unet.forward(with_context(x, context.as_ref()), Tensor::full([b], n as f32, &device), given.as_ref())
-            }
+            None => self.unet.forward(
+                with_context(x, context.as_ref()),
+                Tensor::full([b], n as f32, &device),
+                given.as_ref(),
+            ),
             Some(cond) => {
                 let both = self.unet.forward(
                     with_context(Tensor::cat(vec![x.clone(), x], 0), doubled.as_ref()),
