@@ -610,15 +610,15 @@ impl Config {
         if let Some(d) = e.delta_target.filter(|d| !(d.is_finite() && *d > 0.0 && *d <= 1.0)) {
             return bad("eval.delta_target", d.to_string(), "Δ_target / Δ_max must be in (0, 1]");
         }
-        for (key, v) in [
-            ("eval.tau_lim", e.tau_lim),
-            ("eval.skill_duration", e.skill_duration),
-            ("eval.batch", e.batch),
-            ("eval.workers", e.workers),
-        ] {
+        for (key, v) in
+            [("eval.tau_lim", e.tau_lim), ("eval.skill_duration", e.skill_duration), ("eval.batch", e.batch)]
+        {
             if v == 0 {
                 return bad(key, "0".into(), "must be ≥ 1");
             }
+        }
+        if !(1..=64).contains(&e.workers) {
+            return bad("eval.workers", e.workers.to_string(), "must be in 1..=64");
         }
         Ok(())
     }
@@ -672,6 +672,18 @@ mod tests {
         assert!(err.contains("z.toml") && err.contains("median") && err.contains("skill_action"), "{err}");
         let text = DEFAULT_TOML.replace("skill_action = \"mean\"\n", "");
         assert_eq!(Config::from_toml_str(&text, "old.toml").unwrap().eval.skill_action, SkillAction::Mean);
+    }
+
+    #[test]
+    fn evaluation_workers_are_capped() {
+        let eval_section = DEFAULT_TOML.split("\n[eval]").nth(1).unwrap();
+        let workers = eval_section.lines().find(|l| l.starts_with("workers = ")).unwrap();
+        let text = DEFAULT_TOML.replace(
+            &format!("[eval]{eval_section}"),
+            &format!("[eval]{}", eval_section.replace(workers, "workers = 5000")),
+        );
+        let err = Config::from_toml_str(&text, "w.toml").unwrap_err().to_string();
+        assert!(err.contains("eval.workers") && err.contains("5000") && err.contains("1..=64"), "{err}");
     }
 
     #[test]

@@ -99,6 +99,25 @@ fn non_finite_values_in_a_dataset_are_refused_naming_file_dataset_and_frame() {
     let nn = dtamp::nn::config::NnConfig::tiny();
     let err = dtamp::data::batch::open_play_data(&dir, &nn, "tiny").err().unwrap().to_string();
     assert!(err.contains("robot_obs") && err.contains("frame 5"), "{err}");
+    // The frame-by-frame reads of an evaluation (a pair's start and goal, the replayed actions)
+    // refuse them too, the frame counted from the episode's start.
+    {
+        let f = hdf5::File::open_rw(&file).unwrap();
+        let d = f.dataset("exec_actions").unwrap();
+        let mut v = d.read_raw::<f64>().unwrap();
+        v[9 * 7 + 4] = f64::INFINITY;
+        d.write_raw(&v).unwrap();
+    }
+    let ds = Dataset::open(&dir).unwrap();
+    let err = ds.low(5).err().unwrap().to_string();
+    assert!(err.contains("episode_00000.h5") && err.contains("`robot_obs` frame 5 column 2 is NaN"), "{err}");
+    assert!(ds.low(4).is_ok());
+    let err = ds.exec_actions(8, 12).err().unwrap().to_string();
+    assert!(err.contains("`exec_actions` frame 9 column 4 is inf"), "{err}");
+    // An evaluation checks its pairs' episodes whole before it writes anything.
+    let err = ds.check_finite([2]).unwrap_err().to_string();
+    assert!(err.contains("episode_00000.h5") && err.contains("`robot_obs` frame 5 column 2 is NaN"), "{err}");
+    assert!(ds.check_finite([]).is_ok());
 }
 
 #[test]
@@ -296,6 +315,7 @@ fn an_interrupted_evaluation_resumes_from_its_journal_to_the_uninterrupted_repor
         latent_scale: None,
         prediction: None,
         condition: None,
+        dim_mults: None,
         sequences: 4,
         goal_padded: false,
         seed: 0,

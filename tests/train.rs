@@ -439,6 +439,7 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
         latent_scale: None,
         prediction: None,
         condition: None,
+        dim_mults: None,
         sequences: 8,
         goal_padded: false,
         seed: 0,

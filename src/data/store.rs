@@ -447,6 +447,23 @@ pub fn read_meta(dir: &Path) -> Result<Meta, StoreError> {
     })
 }
 
+/// Refuses non-finite values among `rows` (row-major, `cols` wide) of dataset `name` read from
+/// frame `first` of the episode file `path`, naming the file, dataset, frame and column.
+fn all_finite(path: &Path, name: &str, first: usize, cols: usize, rows: &[f64]) -> Result<(), StoreError> {
+    match rows.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(StoreError::Invalid {
+            file: path.display().to_string(),
+            message: format!(
+                "`{name}` frame {} column {} is {} (re-collect this episode)",
+                first + i / cols.max(1),
+                i % cols.max(1),
+                rows[i]
+            ),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// Reads a whole episode file back (validating schema, sizes and every dataset).
 pub fn read_episode(dir: &Path, index: usize) -> Result<EpisodeData, StoreError> {
     read_episode_with(dir, index, true)
@@ -470,18 +487,8 @@ pub fn read_episode_with(dir: &Path, index: usize, images: bool) -> Result<Episo
         }
         let v = d.read_raw::<f64>().map_err(h5err(&path))?;
         // Non-finite values would poison the normaliser and every network that reads them.
-        match v.iter().position(|x| !x.is_finite()) {
-            Some(i) => Err(StoreError::Invalid {
-                file: path.display().to_string(),
-                message: format!(
-                    "`{name}` frame {} column {} is {} (re-collect this episode)",
-                    i / cols,
-                    i % cols,
-                    v[i]
-                ),
-            }),
-            None => Ok(v),
-        }
+        all_finite(&path, name, 0, cols, &v)?;
+        Ok(v)
     };
     let to_arr = |v: Vec<f64>, n: usize| -> Vec<Vec<f64>> { v.chunks(n).map(|c| c.to_vec()).collect() };
     let ro = to_arr(read_rows("robot_obs", ROBOT_OBS_DIM)?, ROBOT_OBS_DIM);
@@ -665,7 +672,9 @@ impl Dataset {
         let row = |name: &str| -> Result<Vec<f64>, StoreError> {
             let d = dataset(f, name, &path)?;
             let a = d.read_slice::<f64, _, ndarray::Ix2>(s![i..i + 1, ..]).map_err(h5err(&path))?;
-            Ok(a.iter().copied().collect())
+            let v: Vec<f64> = a.iter().copied().collect();
+            all_finite(&path, name, i, v.len(), &v)?;
+            Ok(v)
         };
         Ok(FrameLow {
             robot_obs: row("robot_obs")?.try_into().map_err(|_| self.bad(&path, "robot_obs"))?,
@@ -674,6 +683,24 @@ impl Dataset {
             exec_action: row("exec_actions")?.try_into().map_err(|_| self.bad(&path, "exec_actions"))?,
             sim_state: row("sim_state")?,
         })
+    }
+
+    /// Refuses non-finite low-dimensional values (observations, actions, simulator states) in the
+    /// episodes that hold any of `frames`, naming the file, dataset, frame and column: checked when an
+    /// evaluation starts, before it writes anything.
+    pub fn check_finite(&self, frames: impl IntoIterator<Item = usize>) -> Result<(), StoreError> {
+        let mut episodes: Vec<usize> = frames.into_iter().filter_map(|f| self.locate(f).map(|(k, _)| k)).collect();
+        episodes.sort_unstable();
+        episodes.dedup();
+        for k in episodes {
+            let path = self.dir.join(episode_file_name(self.meta.episodes[k].index));
+            for name in ["robot_obs", "scene_obs", "rel_actions", "exec_actions", "sim_state"] {
+                let d = dataset(&self.files[k], name, &path)?;
+                let cols = d.shape().get(1).copied().unwrap_or(1);
+                all_finite(&path, name, 0, cols, &d.read_raw::<f64>().map_err(h5err(&path))?)?;
+            }
+        }
+        Ok(())
     }
 
     /// The recorded relative action labels of frames `start..end`, which must lie in one episode
@@ -704,6 +731,7 @@ impl Dataset {
         if a.ncols() != 7 {
             return Err(self.bad(&path, name));
         }
+        all_finite(&path, name, i, 7, &a.iter().copied().collect::<Vec<_>>())?;
         Ok(a.rows().into_iter().map(|r| std::array::from_fn(|c| r[c])).collect())
     }
 

@@ -209,6 +209,9 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
         e.agent = a;
     }
     if let Some(w) = o.workers {
+        if !(1..=64).contains(&w) {
+            bail!("--workers {w}: must be in 1..=64");
+        }
         e.workers = w;
     }
     if e.rollouts == Some(0) {
@@ -526,6 +529,7 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     // Each finished rollout is appended to the journal (and its GIF written) at once; an
     // interrupted evaluation started again with the same key runs only the rollouts not recorded.
     let specs = specs(&pairs, &e, gifs);
+    ds.check_finite(specs.iter().map(|s| s.pair.start))?;
     let data_name = data_dir.display().to_string();
     let key = journal::JournalKey {
         label: &label,

@@ -193,7 +193,8 @@ fn rollouts(
             }
         })
     };
-    let pool = EnvPool::new(e.workers, factory);
+    // No more simulators than rollouts to run.
+    let pool = EnvPool::new(e.workers.min(todo.len()).max(1), factory);
     let physics_len = ds.meta.sim_state_len;
     let state_of = |frame: usize| -> Result<SimState> {
         let low = ds.low(frame)?;

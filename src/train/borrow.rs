@@ -5,7 +5,8 @@
 //! of one seed (DTAMP, −Recon, −GCIL) can share one: the DTAMP stage reseeds libtorch and draws its
 //! batches from its own (seed, stage, step) generators, so a run on a borrowed stage trains exactly as it
 //! would after its own. Borrowing is refused unless the source's LMP stage is finished and was trained
-//! with the same networks, updates, dataset and seed; what was borrowed is recorded in the run's `run.json` ([`super::record`]).
+//! with the same Play-LMP networks (`[lmp]`, `[perception]`, the top-level keys; the DTAMP networks may
+//! differ), updates, dataset and seed; what was borrowed is recorded in the run's `run.json` ([`super::record`]).
 
 use super::checkpoint;
 use crate::config::Config;
@@ -57,6 +58,9 @@ pub fn borrow_lmp(src: &Path, run_dir: &Path, cfg: &Config, seed: u64) -> Result
     Ok(())
 }
 
+/// The nn tables the Play-LMP stage is built from (besides the top-level keys).
+const LMP_TABLES: [&str; 2] = ["lmp", "perception"];
+
 /// Refuses a source whose LMP stage was trained differently from the one this run would train.
 fn check_source(src: &Path, cfg: &Config, seed: u64) -> Result<()> {
     let src_cfg_path = RunDir::new(src).config();
@@ -65,10 +69,13 @@ fn check_source(src: &Path, cfg: &Config, seed: u64) -> Result<()> {
     let nn_path = RunDir::new(src).nn_config();
     let theirs =
         std::fs::read_to_string(&nn_path).with_context(|| format!("--lmp-from: reading {}", nn_path.display()))?;
-    let differing = differing_tables(&ours, &theirs).with_context(|| format!("--lmp-from: {}", nn_path.display()))?;
+    // Only what the Play-LMP stage builds must match: its own table, the perception it reads
+    // observations with, and the top-level keys (observation mode, sizes); the DTAMP networks
+    // (actor, critics, U-Net, planner…) may differ.
+    let differing = lmp_differences(&ours, &theirs).with_context(|| format!("--lmp-from: {}", nn_path.display()))?;
     if !differing.is_empty() {
         bail!(
-            "--lmp-from {}: its networks differ from this run's (train.nn = {:?}) in [{}]",
+            "--lmp-from {}: its Play-LMP networks differ from this run's (train.nn = {:?}) in [{}]",
             nn_path.display(),
             cfg.train.nn,
             differing.join("], [")
@@ -95,6 +102,15 @@ fn check_source(src: &Path, cfg: &Config, seed: u64) -> Result<()> {
         ),
     }
     Ok(())
+}
+
+/// The tables and top-level keys of two nn TOML texts that differ and that the Play-LMP stage reads.
+fn lmp_differences(ours: &str, theirs: &str) -> Result<Vec<String>> {
+    let root: toml::Table = toml::from_str(ours)?;
+    Ok(differing_tables(ours, theirs)?
+        .into_iter()
+        .filter(|k| LMP_TABLES.contains(&k.as_str()) || !root.get(k).is_some_and(toml::Value::is_table))
+        .collect())
 }
 
 /// The top-level tables (and keys) of two TOML texts whose values differ.
@@ -131,5 +147,21 @@ mod tests {
         let b = "obs = \"rgb\"\n[lmp]\nlr = 3e-4\n[actor]\nhidden = [8]\n[unet]\ndim = 4\n";
         assert_eq!(differing_tables(a, b).unwrap(), ["lmp", "unet"]);
         assert!(differing_tables(a, a).unwrap().is_empty());
+    }
+
+    #[test]
+    fn only_the_play_lmp_networks_must_match() {
+        let base =
+            "obs = \"state\"\nstate_dim = 51\n[lmp]\nwindow = 16\n[perception]\nhidden = 256\n[unet]\ndim = 64\n";
+        assert!(lmp_differences(base, base).unwrap().is_empty());
+        // Another U-Net (a DTAMP network) may borrow the stage.
+        assert!(lmp_differences(base, &base.replace("dim = 64", "dim = 32")).unwrap().is_empty());
+        for (from, to, table) in [
+            ("window = 16", "window = 8", "lmp"),
+            ("hidden = 256", "hidden = 128", "perception"),
+            ("51", "39", "state_dim"),
+        ] {
+            assert_eq!(lmp_differences(base, &base.replace(from, to)).unwrap(), vec![table.to_string()], "{from}");
+        }
     }
 }

@@ -59,6 +59,9 @@ pub struct ProbeOpts {
     /// `diffusion.condition` of that fresh U-Net (default: the run's); implies `--fresh`.
     #[arg(long, value_enum)]
     pub condition: Option<PlanCondition>,
+    /// `unet.dim_mults` of that fresh U-Net, e.g. `1,2,2` (default: the run's); implies `--fresh`.
+    #[arg(long, value_delimiter = ',')]
+    pub dim_mults: Option<Vec<usize>>,
     /// Held-out sequences (validation episodes) measured.
     #[arg(long, default_value_t = 64)]
     pub sequences: usize,
@@ -89,6 +92,9 @@ pub struct PlanStats {
     pub nearest: f64,
     /// Fraction of interior ĝ_k with ‖ĝ_k − g_k‖² < δ.
     pub within_delta: f64,
+    /// The same over the rows before each sequence's goal row only (where the plan must move; the
+    /// held goal rows after it are easy).
+    pub within_delta_moving: f64,
     /// Mean k̂ − k in rows: k is the first row of a held-out sequence equal to its goal, k̂ the first
     /// row of the plan within half the true spacing of g_goal (H − 1 when none). Negative: the plan
     /// arrives early.
@@ -127,6 +133,10 @@ pub struct ProbeReport {
     pub prediction: Prediction,
     /// `diffusion.condition` of the probed U-Net.
     pub condition: PlanCondition,
+    /// `unet.dim_mults` of the probed U-Net.
+    pub dim_mults: Vec<usize>,
+    /// Wall seconds per planner update (data included; NaN without updates).
+    pub update_s: f64,
     /// (update, training loss) every 50 updates.
     pub losses: Vec<(usize, f64)>,
 }
@@ -135,20 +145,40 @@ fn sq_dist(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum()
 }
 
-/// Distances of planned interior milestones `plan` (B × (H−2) × D) to the true ones `g` (B × H × D).
-fn plan_distances(plan: &[f32], g: &[f32], b: usize, h: usize, d: usize, delta: f64) -> (f64, f64, f64) {
-    let (mut aligned, mut nearest, mut within) = (0.0, 0.0, 0usize);
+/// Distances of planned interior milestones `plan` (B × (H−2) × D) to the true ones `g` (B × H × D):
+/// mean aligned and nearest distance, the share within δ, and that share over the rows before each
+/// sequence's goal row (`goal_rows`).
+fn plan_distances(plan: &[f32], g: &[f32], goal_rows: &[usize], h: usize, d: usize, delta: f64) -> PlanDistances {
+    let b = goal_rows.len();
+    let (mut aligned, mut nearest, mut within, mut moving, mut moving_within) = (0.0, 0.0, 0usize, 0usize, 0usize);
     for i in 0..b {
         for k in 1..h - 1 {
             let p = &plan[(i * (h - 2) + k - 1) * d..][..d];
             let a = sq_dist(p, &g[(i * h + k) * d..][..d]);
             aligned += a;
             within += usize::from(a < delta);
+            if k < goal_rows[i] {
+                moving += 1;
+                moving_within += usize::from(a < delta);
+            }
             nearest += (1..h - 1).map(|j| sq_dist(p, &g[(i * h + j) * d..][..d])).fold(f64::INFINITY, f64::min);
         }
     }
     let n = (b * (h - 2)) as f64;
-    (aligned / n, nearest / n, within as f64 / n)
+    PlanDistances {
+        aligned: aligned / n,
+        nearest: nearest / n,
+        within: within as f64 / n,
+        within_moving: moving_within as f64 / moving.max(1) as f64,
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PlanDistances {
+    aligned: f64,
+    nearest: f64,
+    within: f64,
+    within_moving: f64,
 }
 
 /// The held-out sequences: their codes (B, H, D) and Δ/Δ_max.
@@ -210,14 +240,15 @@ fn measure(
     let stats = |x: Tensor<3>, given_delta| -> Result<PlanStats> {
         let plan = normalize_halves(x.narrow(1, 1, h - 2), nn.half_dim());
         let plan = to_vec(plan.reshape([b * (h - 2), d]))?;
-        let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
+        let p = plan_distances(&plan, &set.host, &set.goal_rows, h, d, delta);
         let (goal_row_bias, goal_row_error) = goal_rows(&plan, set, b, h, d);
         Ok(PlanStats {
             diffusion_loss: loss,
             loss_by_level: by_level.clone(),
-            aligned,
-            nearest,
-            within_delta,
+            aligned: p.aligned,
+            nearest: p.nearest,
+            within_delta: p.within,
+            within_delta_moving: p.within_moving,
             goal_row_bias,
             goal_row_error,
             given_delta,
@@ -240,14 +271,15 @@ fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> 
     let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
     let line = crate::nn::dtamp::straight_line(g0, g1, h, nn.half_dim()).narrow(1, 0, h - 2);
     let plan = to_vec(line.reshape([b * (h - 2), d]))?;
-    let (aligned, nearest, within_delta) = plan_distances(&plan, &set.host, b, h, d, delta);
+    let p = plan_distances(&plan, &set.host, &set.goal_rows, h, d, delta);
     let (goal_row_bias, goal_row_error) = goal_rows(&plan, set, b, h, d);
     Ok(PlanStats {
         diffusion_loss: f64::NAN,
         loss_by_level: Vec::new(),
-        aligned,
-        nearest,
-        within_delta,
+        aligned: p.aligned,
+        nearest: p.nearest,
+        within_delta: p.within,
+        within_delta_moving: p.within_moving,
         goal_row_bias,
         goal_row_error,
         given_delta: None,
@@ -320,18 +352,25 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let plan_opts = cfg.eval.planner(&nn.planner);
     let delta = cfg.eval.delta;
     let straight = straight_line(&set, &nn, delta)?;
-    let fresh =
-        o.fresh || o.unet_dim.is_some() || o.latent_scale.is_some() || o.prediction.is_some() || o.condition.is_some();
+    let fresh = o.fresh
+        || o.unet_dim.is_some()
+        || o.latent_scale.is_some()
+        || o.prediction.is_some()
+        || o.condition.is_some()
+        || o.dim_mults.is_some();
     let mut fresh_nn = nn.clone();
     fresh_nn.unet.dim = o.unet_dim.unwrap_or(nn.unet.dim);
+    fresh_nn.unet.dim_mults = o.dim_mults.clone().unwrap_or_else(|| nn.unet.dim_mults.clone());
+
     fresh_nn.diffusion.latent_scale = o.latent_scale.unwrap_or(nn.diffusion.latent_scale);
     fresh_nn.diffusion.prediction = o.prediction.unwrap_or(nn.diffusion.prediction);
     fresh_nn.diffusion.condition = o.condition.unwrap_or(nn.diffusion.condition);
-    fresh_nn.validate().context("--unet-dim / --latent-scale")?;
+    fresh_nn.validate().context("the fresh U-Net's settings (--unet-dim, --dim-mults, --latent-scale)")?;
     let start = if fresh { Planner::from_config(&fresh_nn, &train_dev) } else { trained.planner };
     let before = measure(&start.valid(), &nn, &plan_opts, &set, delta, o.seed)?;
 
     let mut losses = Vec::new();
+    let mut update_s = f64::NAN;
     let after = if o.steps > 0 {
         // The training frames are encoded only when the planner is trained further.
         let train_codes = Codes::encode(&model, &nn, &train_sampler, train_data.frames(), &o.device)?;
@@ -339,6 +378,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ 0x52);
         let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
         let mut window = 0.0;
+        let t0 = std::time::Instant::now();
         for step in 0..o.steps {
             let v =
                 planner_update(&mut trainer, &train_codes, &mut train_sampler, &nn.diffusion, &mut rng, &train_dev)?;
@@ -352,6 +392,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
             bar.inc(1);
         }
         bar.finish_and_clear();
+        update_s = t0.elapsed().as_secs_f64() / o.steps as f64;
         Some(measure(&trainer.model.valid(), &nn, &plan_opts, &set, delta, o.seed)?)
     } else {
         None
@@ -373,6 +414,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         latent_scale: fresh_nn.diffusion.latent_scale,
         prediction: fresh_nn.diffusion.prediction,
         condition: fresh_nn.diffusion.condition,
+        dim_mults: fresh_nn.unet.dim_mults.clone(),
+        update_s,
         losses,
     };
     atomic_write(&out.join("report.md"), report.markdown().as_bytes())?;
@@ -400,10 +443,11 @@ impl ProbeReport {
             let loss = if s.diffusion_loss.is_finite() { format!("{:.4}", s.diffusion_loss) } else { "–".into() };
             let cells = |s: &PlanStats| {
                 format!(
-                    "{:.3} | {:.3} | {:.1} % | {:+.2} | {:.2} |",
+                    "{:.3} | {:.3} | {:.1} % | {:.1} % | {:+.2} | {:.2} |",
                     s.aligned,
                     s.nearest,
                     100.0 * s.within_delta,
+                    100.0 * s.within_delta_moving,
                     s.goal_row_bias,
                     s.goal_row_error
                 )
@@ -418,7 +462,8 @@ impl ProbeReport {
             "# Planner probe: {}\n\n{} held-out sequences (validation episodes{}); encoders frozen. True spacing \
              ‖g_(k+1) − g_k‖² = {:.3}; δ = {}. Goal row: k̂ − k, where k is the first row of a sequence at its \
              goal and k̂ the first planned row within half the spacing of g_goal.\n\n| planner | diffusion loss | \
-             ‖ĝ_k − g_k‖² | nearest ‖ĝ_k − g_j‖² | within δ | goal row k̂ − k | abs(k̂ − k) |\n|---|---|---|---|---|---|---|\n",
+             ‖ĝ_k − g_k‖² | nearest ‖ĝ_k − g_j‖² | within δ | within δ before the goal row | goal row k̂ − k | abs(k̂ − k) \
+             |\n|---|---|---|---|---|---|---|---|\n",
             self.run,
             self.sequences,
             if self.goal_padded { ", padded to their goal" } else { "" },
@@ -428,8 +473,9 @@ impl ProbeReport {
         m += &row("straight line g_0 → g_goal (renormalised)", &self.straight_line);
         let name = if self.fresh {
             format!(
-                "fresh U-Net (dim {}, latent scale {}, {} prediction, {:?} condition)",
+                "fresh U-Net (dim {} × {:?}, latent scale {}, {} prediction, {:?} condition)",
                 self.unet_dim,
+                self.dim_mults,
                 self.latent_scale,
                 self.prediction.name(),
                 self.condition
@@ -439,7 +485,11 @@ impl ProbeReport {
         };
         m += &row(&name, &self.before);
         if let Some(a) = &self.after {
-            m += &row(&format!("after {} updates (lr {}, batch {})", self.steps, self.lr, self.batch), a);
+            let name = format!(
+                "after {} updates (lr {}, batch {}, {:.3} s each)",
+                self.steps, self.lr, self.batch, self.update_s
+            );
+            m += &row(&name, a);
         }
         let levels =
             |s: &PlanStats| s.loss_by_level.iter().map(|(n, l)| format!("n = {n}: {l:.4}")).collect::<Vec<_>>();
@@ -460,13 +510,17 @@ mod tests {
         // Two sequences of H = 4 one-dimensional codes 0, 1, 2, 3 and 10, 11, 12, 13.
         let g: Vec<f32> = vec![0., 1., 2., 3., 10., 11., 12., 13.];
         let exact: Vec<f32> = vec![1., 2., 11., 12.];
-        assert_eq!(plan_distances(&exact, &g, 2, 4, 1, 0.1), (0.0, 0.0, 1.0));
+        let p = plan_distances(&exact, &g, &[3, 3], 4, 1, 0.1);
+        assert_eq!((p.aligned, p.nearest, p.within, p.within_moving), (0.0, 0.0, 1.0, 1.0));
         // Each planned milestone one step late: aligned distance 1 (0.25 for the shifted half),
         // nearest 0 for the rows that land on another interior milestone.
         let late: Vec<f32> = vec![2., 2.5, 12., 12.5];
-        let (aligned, nearest, within) = plan_distances(&late, &g, 2, 4, 1, 0.1);
-        assert!((aligned - (1.0 + 0.25 + 1.0 + 0.25) / 4.0).abs() < 1e-9);
-        assert!((nearest - (0.0 + 0.25 + 0.0 + 0.25) / 4.0).abs() < 1e-9);
-        assert_eq!(within, 0.0);
+        let p = plan_distances(&late, &g, &[3, 2], 4, 1, 0.1);
+        assert!((p.aligned - (1.0 + 0.25 + 1.0 + 0.25) / 4.0).abs() < 1e-9);
+        assert!((p.nearest - (0.0 + 0.25 + 0.0 + 0.25) / 4.0).abs() < 1e-9);
+        assert_eq!(p.within, 0.0);
+        // Only rows before the goal row count as moving: 2 of the first sequence, 1 of the second.
+        let q = plan_distances(&[1., 9., 11., 0.], &g, &[3, 2], 4, 1, 0.1);
+        assert!((q.within - 0.5).abs() < 1e-9 && (q.within_moving - 2.0 / 3.0).abs() < 1e-9);
     }
 }
