@@ -139,7 +139,7 @@ fn copy_dir_atomic(from: &Path, to: &Path) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::differing_tables;
+    use super::{differing_tables, lmp_differences};
 
     #[test]
     fn differing_tables_names_the_sections_that_differ() {
