@@ -290,5 +290,5 @@ fn with_context(x: Tensor<3>, context: Option<&Tensor<3>>) -> Tensor<3> {
 /// Inpainting of rows 0 and H−1 with the rows of `g` itself.
 fn endpoints_of(g: &Tensor<3>) -> Inpaint {
     let [_, h, _] = g.dims();
-    Inpaint::endpoints(g.clone().narrow(1, 0, 1).squeeze_dim(1), g.clone().narrow(1, h - 1, 1).squeeze_dim(1), h)
+    Inpaint::endpoints(row(g, 0), row(g, h - 1), h)
 }
