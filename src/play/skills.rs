@@ -26,6 +26,10 @@ const CLOSED_FINGERS: [f64; 2] = [0.021, 0.015];
 const PUSH_YAW: f64 = HOME_YAW - FRAC_PI_2;
 /// How far the fingers travel when pushing a block sideways.
 const PUSH_TRAVEL: f64 = 0.15;
+/// How far the operator wants a pushed block to move (the oracle asks for 0.10), and the most they
+/// follow one through that fell short.
+const PUSH_GOAL: f64 = 0.12;
+const PUSH_FOLLOW_MAX: f64 = 0.05;
 /// Forward tilt of the gripper when it works the switch (extends the reach toward the cabinet).
 const SWITCH_TILT: f64 = 0.4;
 /// Front edge of the cabinet's top plate: the hand must stay in front of it inside the shelf.
@@ -331,12 +335,24 @@ fn free_table_spot(ctx: &Ctx, b: Block, rng: &mut ChaCha8Rng) -> Option<[f64; 2]
             let y = rng.random_range(TABLE_Y[0] + 0.01..TABLE_Y[1]);
             ctx.clear_of_blocks([x, y], [r + 0.06, r + 0.06], &[b]).then_some([x, y])
         })
-        .take(6)
+        .take(10)
+        .collect();
+    // The other table blocks' push lanes (x spans they sweep, y bands), which the spot should keep
+    // clear of.
+    let lanes: Vec<([f64; 2], [f64; 2])> = ctx
+        .table_blocks()
+        .into_iter()
+        .filter(|&o| o != b)
+        .map(|o| {
+            let (p, fo) = (ctx.pos(o), ctx.footprint(o));
+            ([p[0], p[1]], [PUSH_TRAVEL + fo[0] + 0.03, fo[1] + 0.01])
+        })
         .collect();
     let score = |c: &[f64; 2]| {
         let lane = ctx.clear_of_blocks([c[0], c[1]], [PUSH_TRAVEL + r + 0.04, r + 0.02], &[b]);
         let middle = (0.09..=0.25).contains(&c[0]);
-        lane as u8 + middle as u8
+        let others = lanes.iter().all(|(p, h)| (p[0] - c[0]).abs() > h[0] + f[0] || (p[1] - c[1]).abs() > h[1] + f[1]);
+        lane as u8 + middle as u8 + others as u8
     };
     candidates.iter().copied().max_by_key(score)
 }
@@ -570,7 +586,10 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                 &mut [
                     &mut |t| t.transit([pos[0], pos[1]], psi),
                     &mut |t| t.go([pos[0], pos[1], pos[2] + 0.09], false, 1.0),
-                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.05], true, 0.25),
+                    // Down until the held block rests on the other (its centre 4 cm above the
+                    // lower one's), then let go: a block dropped from above lands tilted and is
+                    // flung off as the fingers open.
+                    &mut |t| t.go([pos[0], pos[1], pos[2] + 0.042], true, 0.25),
                     &mut |t| t.grip(1.0).map(|_| true),
                     &mut |t| t.go([pos[0], pos[1], pos[2] + 0.12], true, 0.5),
                 ],
@@ -603,7 +622,7 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                     self,
                 )
             }
-            Plan::Push { pos, dir, reach, .. } => {
+            Plan::Push { block, pos, dir, reach } => {
                 let start = [pos[0] - dir * reach, pos[1], 0.47];
                 self.grip = -1.0;
                 chain(
@@ -615,7 +634,22 @@ impl<'r, A: Actuator> Teleop<'r, A> {
                         },
                         &mut |t| t.go(start, true, 0.5),
                         &mut |t| t.go([start[0] + dir * PUSH_TRAVEL, start[1], start[2]], true, 0.35),
-                        &mut |t| t.go([start[0] + dir * (PUSH_TRAVEL - 0.02), start[1], 0.54], true, 0.6),
+                        // The operator watches the block: one that slid sideways and fell short is
+                        // followed, re-aimed at where it is now.
+                        &mut |t| {
+                            let now = t.env().info().block(block).pos;
+                            let moved = (now[0] - pos[0]) * dir;
+                            if moved >= PUSH_GOAL {
+                                return Ok(true);
+                            }
+                            let (tcp, _) = t.env().tcp_pose_rot();
+                            let more = (PUSH_GOAL + 0.01 - moved).min(PUSH_FOLLOW_MAX);
+                            t.go([tcp[0] + dir * more, now[1], start[2]], true, 0.35)
+                        },
+                        &mut |t| {
+                            let (tcp, _) = t.env().tcp_pose_rot();
+                            t.go([tcp[0] - dir * 0.02, tcp[1], 0.54], true, 0.6)
+                        },
                     ],
                     self,
                 )
