@@ -337,21 +337,13 @@ fn free_table_spot(ctx: &Ctx, b: Block, rng: &mut ChaCha8Rng) -> Option<[f64; 2]
         })
         .take(10)
         .collect();
-    // The other table blocks' push lanes (x spans they sweep, y bands), which the spot should keep
-    // clear of.
-    let lanes: Vec<([f64; 2], [f64; 2])> = ctx
-        .table_blocks()
-        .into_iter()
-        .filter(|&o| o != b)
-        .map(|o| {
-            let (p, fo) = (ctx.pos(o), ctx.footprint(o));
-            ([p[0], p[1]], [PUSH_TRAVEL + fo[0] + 0.03, fo[1] + 0.01])
-        })
-        .collect();
+    // The spot should also stay out of the push lanes of the other blocks free on the table.
+    let table = ctx.table_blocks();
+    let not_pushable: Vec<Block> = Block::ALL.into_iter().filter(|o| *o == b || !table.contains(o)).collect();
     let score = |c: &[f64; 2]| {
         let lane = ctx.clear_of_blocks([c[0], c[1]], [PUSH_TRAVEL + r + 0.04, r + 0.02], &[b]);
         let middle = (0.09..=0.25).contains(&c[0]);
-        let others = lanes.iter().all(|(p, h)| (p[0] - c[0]).abs() > h[0] + f[0] || (p[1] - c[1]).abs() > h[1] + f[1]);
+        let others = ctx.clear_of_blocks(*c, [PUSH_TRAVEL + 0.03 + f[0], 0.01 + f[1]], &not_pushable);
         lane as u8 + middle as u8 + others as u8
     };
     candidates.iter().copied().max_by_key(score)
