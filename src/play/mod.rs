@@ -3,6 +3,7 @@
 //! `Env::step` with the same 7-d relative actions a learner outputs, the measurement of each skill's
 //! success, collection, and which skill windows start evaluation pairs.
 
+pub mod chooser;
 pub mod collect;
 pub mod manifest;
 pub mod measure;
