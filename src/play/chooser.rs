@@ -91,7 +91,12 @@ const CHOOSER_TAU: f64 = 0.7;
 /// e^{−urgency/τ} so that the least practised feasible tasks (and those that open the way to
 /// them) come first. Returns the task id
 /// (`None` for a put-down) and its plan.
-pub(super) fn choose(env: &Env, rng: &mut ChaCha8Rng, practice: &Practice, last: Option<usize>) -> Option<(Option<usize>, Plan)> {
+pub(super) fn choose(
+    env: &Env,
+    rng: &mut ChaCha8Rng,
+    practice: &Practice,
+    last: Option<usize>,
+) -> Option<(Option<usize>, Plan)> {
     let ctx = Ctx::new(env);
     let weight = |t: usize| {
         let undo = if last.is_some_and(|l| undoes(l, t)) { UNDO_WEIGHT } else { 1.0 };
@@ -114,4 +119,3 @@ pub(super) fn choose(env: &Env, rng: &mut ChaCha8Rng, practice: &Practice, last:
     let (task, plan, _) = options.swap_remove(k.unwrap_or(options.len() - 1));
     Some((task, plan))
 }
-
