@@ -89,8 +89,7 @@ const CHOOSER_TAU: f64 = 0.7;
 
 /// Chooses the next plan: a feasible task (or putting a held block down), drawn with weight
 /// e^{−urgency/τ} so that the least practised feasible tasks (and those that open the way to
-/// them) come first. Returns the task id
-/// (`None` for a put-down) and its plan.
+/// them) come first. Returns the task id (`None` for a put-down) and its plan.
 pub(super) fn choose(
     env: &Env,
     rng: &mut ChaCha8Rng,
