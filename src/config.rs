@@ -399,6 +399,15 @@ pub struct TrainConfig {
     /// updates' many small ops run faster without OpenMP wake-ups (`bench nn --threads`).
     #[serde(default)]
     pub torch_threads: usize,
+    /// libtorch threads for the planner-only stage (absent: `torch_threads`). Its sequences come
+    /// from the codes in memory, so no prefetch thread needs the other core: on 2 cores its updates
+    /// run 1.33× faster on 2 threads (`probe-planner`, docs/log.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planner_threads: Option<usize>,
+    /// Decay β of a moving average of the planner-only stage's U-Net weights, which the agent then
+    /// plans with (ours, as Diffuser's trainer: 0.995; 0 = none, the DTAMP reference).
+    #[serde(default)]
+    pub planner_ema: f64,
     /// Evaluate the finished run with `[eval]` (a failure there is reported; the run is kept).
     #[serde(default = "yes")]
     pub evaluate: bool,
@@ -590,6 +599,14 @@ impl Config {
         }
         if !(t.planner_lr.is_finite() && t.planner_lr > 0.0 && t.planner_lr <= 1.0) {
             return bad("train.planner_lr", t.planner_lr.to_string(), "must be in (0, 1]");
+        }
+        if !(t.planner_ema.is_finite() && (0.0..1.0).contains(&t.planner_ema)) {
+            return bad("train.planner_ema", t.planner_ema.to_string(), "must be in [0, 1) (0 = no moving average)");
+        }
+        for (key, v) in [("train.torch_threads", Some(t.torch_threads)), ("train.planner_threads", t.planner_threads)] {
+            if let Some(v) = v.filter(|&v| v > 256) {
+                return bad(key, v.to_string(), "must be in 0..=256 (0 = every core)");
+            }
         }
         let e = &self.eval;
         if e.rollouts == Some(0) {

@@ -167,7 +167,12 @@ pub fn load_dtamp(run: &Path, nn: &NnConfig, device: &Device) -> Result<Dtamp> {
     let mut dtamp = checkpoint::load_model(Dtamp::new(nn, device), &ckpt)?;
     let planner_dir = RunDir::new(run).checkpoints(Stage::Planner);
     if let Some((_, p)) = checkpoint::latest_valid(&planner_dir, |w| eprintln!("warning: {w}")) {
-        dtamp.planner = checkpoint::load_model(dtamp.planner, &p)?;
+        // The moving average of the weights when the stage kept one (`train.planner_ema`).
+        let ema = p.join(checkpoint::EMA_FILE);
+        dtamp.planner = match ema.exists() {
+            true => checkpoint::load_file(dtamp.planner, &ema)?,
+            false => checkpoint::load_model(dtamp.planner, &p)?,
+        };
     }
     Ok(dtamp)
 }

@@ -316,6 +316,8 @@ fn an_interrupted_evaluation_resumes_from_its_journal_to_the_uninterrupted_repor
         prediction: None,
         condition: None,
         dim_mults: None,
+        length_condition: false,
+        ema: None,
         sequences: 4,
         goal_padded: false,
         seed: 0,

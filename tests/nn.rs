@@ -484,6 +484,88 @@ fn planner_learns_paths_with(prediction: Prediction, condition: PlanCondition) {
     }
 }
 
+/// Goal-padded straight walks of step 0.2 in a random direction that reach their goal after
+/// k ∈ 1 … H−1 intervals and hold it: k is readable from the endpoints' distance. (B, H, 2) and each k.
+fn walk_batch(b: usize, device: &Device, r: &mut ChaCha8Rng) -> (Tensor<3>, Vec<usize>) {
+    let mut xs = Vec::with_capacity(b * H * 2);
+    let mut ks = Vec::with_capacity(b);
+    for _ in 0..b {
+        let k = r.random_range(1..H);
+        let (x0, y0, a) = (r.random_range(-0.5..0.5), r.random_range(-0.5..0.5), r.random_range(0.0..6.283f32));
+        for j in 0..H {
+            let t = 0.2 * j.min(k) as f32;
+            xs.extend([x0 + t * a.cos(), y0 + t * a.sin()]);
+        }
+        ks.push(k);
+    }
+    (Tensor::from_data(TensorData::new(xs, [b, H, 2]), device), ks)
+}
+
+/// `diffusion.length_condition`: the length head learns k from the endpoints, and plans conditioned
+/// on its k̂ reach the goal at row k̂ and hold it.
+#[test]
+fn a_length_conditioned_planner_reaches_the_goal_at_the_planned_row() {
+    let unet = UnetConfig {
+        dim: 32,
+        dim_mults: vec![1, 2],
+        kernel: 5,
+        groups: 8,
+        delta_condition: true,
+        condition_dropout: 0.1,
+    };
+    let device = train_device();
+    let mut r = rng(11);
+    let planner = Planner::conditioned(&unet, 2, H, 300, 0.008, PlanCondition::Residual, &device)
+        .with_prediction(Prediction::X0)
+        .with_length_head(2, &device);
+    assert!(planner.is_length_conditioned());
+    let mut trainer = Trainer::new(planner, 2e-3, 1e-8, 0.0);
+    let (mut first, mut last) = (0.0, 0.0);
+    for step in 0..300 {
+        let (x, ks) = walk_batch(64, &device, &mut r);
+        let cond: Vec<f32> = ks.iter().map(|&k| k as f32 / (H - 1) as f32).collect();
+        let cond = Tensor::from_data(TensorData::new(cond, [ks.len()]), &device);
+        let length = trainer.model.length_loss(x.clone(), &ks).unwrap();
+        let v = length.clone().into_scalar::<f32>();
+        if step == 0 {
+            first = v;
+        }
+        last = v;
+        let loss = trainer.model.loss(x, Some(cond), &mut r).unwrap() + length;
+        trainer.apply(loss);
+    }
+    assert!(last < 0.5 * first, "the length head's cross-entropy fell only {first} → {last}");
+    let planner = trainer.model.valid();
+    let eval = cpu();
+    let (x, ks) = walk_batch(64, &eval, &mut rng(12));
+    let g0 = x.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
+    let g1 = x.narrow(1, H - 1, 1).squeeze_dim::<2>(1);
+    let k_hat = to_vec(planner.planned_length(g0.clone(), g1.clone()).unwrap());
+    let right = k_hat.iter().zip(&ks).filter(|(a, b)| (**a - **b as f32).abs() < 0.5).count();
+    assert!(right >= 48, "the length head is right on {right} of 64 walks");
+    let opts = PlannerConfig {
+        sampler: SamplerKind::Ddim,
+        noise_scale: 0.5,
+        ddim_steps: 10,
+        ddim_eta: 0.0,
+        clip_x0: 1.6,
+        guidance: false,
+        guidance_beta: 0.5,
+        delta_target: 0.5,
+    };
+    let plan = to_vec(planner.sample(g0, g1, &opts, &mut Noise::Shared(&mut rng(13))).unwrap());
+    // The first planned row within 0.1 of the goal, against the head's k̂.
+    let mut off = 0.0;
+    for (i, &k) in k_hat.iter().enumerate() {
+        let p = |j: usize| [plan[(i * H + j) * 2], plan[(i * H + j) * 2 + 1]];
+        let goal = p(H - 1);
+        let arrives =
+            (1..H).find(|&j| ((p(j)[0] - goal[0]).powi(2) + (p(j)[1] - goal[1]).powi(2)).sqrt() < 0.1).unwrap();
+        off += (arrives as f32 - k).abs() / 64.0;
+    }
+    assert!(off < 0.5, "plans reach their goal {off} rows from the planned row on average");
+}
+
 // ---------------------------------------------------------------------------------------------
 
 #[test]

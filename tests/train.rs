@@ -402,8 +402,12 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
     std::fs::write(&nn_path, nn).unwrap();
     cfg.train.nn = nn_path.display().to_string();
     cfg.train.run = "state".into();
+    cfg.train.planner_ema = 0.9;
     let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
     assert!(s.dtamp_first_last.unwrap().1.is_finite());
+    // The planner's moving average is saved beside its weights (the evaluation below plans with it).
+    let last = cfg.train.planner_steps;
+    assert!(s.run_dir.join(format!("checkpoints/planner/step_{last:08}/ema.bpk")).exists(), "the planner's average");
     let norm = std::fs::read_to_string(s.run_dir.join("state_normalizer.json")).unwrap();
     assert!(norm.contains("min") && norm.contains("max"), "the run keeps its state normaliser");
     assert!(!s.run_dir.join("reconstructions.png").exists(), "no decoder in state mode");
@@ -440,6 +444,8 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
         prediction: None,
         condition: None,
         dim_mults: None,
+        length_condition: false,
+        ema: Some(0.9),
         sequences: 8,
         goal_padded: false,
         seed: 0,
@@ -454,7 +460,9 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
         probe.before.diffusion_loss,
         after.diffusion_loss
     );
-    for st in [&probe.before, &after, &probe.straight_line] {
+    let avg = probe.after_ema.clone().expect("--ema measures the moving average");
+    assert!(avg.diffusion_loss.is_finite() && avg.diffusion_loss != after.diffusion_loss, "{avg:?}");
+    for st in [&probe.before, &after, &avg, &probe.straight_line] {
         assert!((0.0..=8.0).contains(&st.aligned) && st.nearest <= st.aligned + 1e-9, "{st:?}");
     }
     assert!(probe.spacing > 0.0 && probe.spacing <= 8.0);

@@ -184,6 +184,14 @@ pub struct DiffusionConfig {
     /// is 0 to the network instead of a value to carry across the sequence).
     #[serde(default)]
     pub condition: PlanCondition,
+    /// The plan's length as ε_θ's condition (ours; the reference: false; needs `goal_padding` and
+    /// `unet.delta_condition`): the Δ input carries k/(H−1), the intervals until a sequence's goal
+    /// row (H−1 when unpadded), instead of Δ/Δ_max, and a length head — an MLP on g_0 ‖ g_goal
+    /// classifying k ∈ 1 … H−1, trained beside the diffusion loss in the planner-only stage —
+    /// chooses k̂ when planning. An unconditioned planner must guess from g_0 and g_goal alone how
+    /// many of its rows a pair needs, and averaging over that guess blurs every row.
+    #[serde(default)]
+    pub length_condition: bool,
 }
 
 /// `diffusion.condition`.
@@ -607,6 +615,17 @@ impl NnConfig {
         if p.guidance && !self.unet.delta_condition {
             return bad("planner.guidance", true, "needs unet.delta_condition = true (ε_θ must see Δ)");
         }
+        let d = &self.diffusion;
+        if d.length_condition && !(d.goal_padding && self.unet.delta_condition) {
+            return bad(
+                "diffusion.length_condition",
+                true,
+                "needs diffusion.goal_padding = true and unet.delta_condition = true (ε_θ sees the length as Δ)",
+            );
+        }
+        if d.length_condition && p.guidance {
+            return bad("diffusion.length_condition", true, "cannot be combined with planner.guidance (both use Δ)");
+        }
         Ok(())
     }
 
@@ -703,6 +722,12 @@ mod tests {
             (PAPER_TOML, "guidance = false", "guidance = true", "planner.guidance"),
             (CPU_TOML, "image_size = 64 ", "image_size = 72 ", "decoder.kernels/strides"),
             (CPU_TOML, "kernels = [8, 4, 3]", "kernels = [70, 4, 3]", "perception.kernels[0]"),
+            (
+                STATE_TOML,
+                "goal_padding = true",
+                "goal_padding = false\nlength_condition = true",
+                "diffusion.length_condition",
+            ),
         ];
         for (base, from, to, key) in cases {
             assert!(base.contains(from), "config lacks `{from}`");

@@ -173,7 +173,12 @@ impl Dtamp {
             None => bc.clone(),
         };
 
-        let diffusion = self.planner.loss(Tensor::cat(vec![goal_ga, goal_gc], 2), batch.delta.clone(), rng)?;
+        // Unpadded sequences use all H − 1 intervals: a length-conditioned ε_θ sees k/(H−1) = 1.
+        let cond = match &batch.delta {
+            Some(d) if self.planner.is_length_conditioned() => Some(d.ones_like()),
+            d => d.clone(),
+        };
+        let diffusion = self.planner.loss(Tensor::cat(vec![goal_ga, goal_gc], 2), cond, rng)?;
         let g = Tensor::cat(vec![ga, gc], 2);
 
         let decoder = match (&self.decoder, &batch.obs) {

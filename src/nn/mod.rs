@@ -13,6 +13,7 @@ pub mod config;
 pub mod device;
 pub mod diffusion;
 pub mod dtamp;
+pub mod ema;
 pub mod grads;
 pub mod kernels;
 pub mod models;

@@ -18,10 +18,18 @@ struct Manifest {
 /// The model file inside a checkpoint folder.
 pub const MODEL_FILE: &str = "model.bpk";
 
+/// The moving average of the weights beside them, when the stage keeps one (`train.planner_ema`):
+/// what the agent plans with.
+pub const EMA_FILE: &str = "ema.bpk";
+
 /// Loads the weights of checkpoint `ckpt` into `model` (same architecture); errors name the file.
 pub fn load_model<M: burn::module::Module>(model: M, ckpt: &Path) -> Result<M> {
-    let file = ckpt.join(MODEL_FILE);
-    model.try_load_file(&file).map_err(|e| anyhow::anyhow!("{}: {e:?}", file.display()))
+    load_file(model, &ckpt.join(MODEL_FILE))
+}
+
+/// Loads weights from `file` into `model` (same architecture); errors name the file.
+pub fn load_file<M: burn::module::Module>(model: M, file: &Path) -> Result<M> {
+    model.try_load_file(file).map_err(|e| anyhow::anyhow!("{}: {e:?}", file.display()))
 }
 
 pub fn fnv1a(bytes: &[u8]) -> u64 {

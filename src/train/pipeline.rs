@@ -235,7 +235,9 @@ fn train_run(cfg: &Config, opts: &TrainOpts) -> Result<TrainSummary> {
     };
     let planner_fl = match dtamp {
         Some(dtamp) if method != Method::Gcbc && t.planner_steps > 0 => {
-            let end = train_planner(cfg, &nn, &data, dtamp, &run_dir, opts, &mut metrics)?;
+            let threads = cfg.train.planner_threads.unwrap_or(cfg.train.torch_threads);
+            let end =
+                with_cpu_threads(threads, || train_planner(cfg, &nn, &data, dtamp, &run_dir, opts, &mut metrics))?;
             timing.set(Part::Planner, end.seconds)?;
             Some(end.first_last)
         }
@@ -501,13 +503,23 @@ fn train_planner(
     let new_trainer = |p: Planner| Trainer::new(p, t.planner_lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
     let mut trainer = new_trainer(dtamp.planner);
     let mut start = 0;
-    if let Some((step, tr)) = resume_point(&ckpt_dir, opts.resume, |p| {
+    let mut avg = None;
+    if let Some((step, (tr, a))) = resume_point(&ckpt_dir, opts.resume, |p| {
         let model = checkpoint::load_model(Planner::from_config(nn, &dev), p)?;
-        new_trainer(model).load_optimizer(&p.join("optim.bpk"))
+        let a = match p.join(checkpoint::EMA_FILE).exists() {
+            true => Some(checkpoint::load_file(Planner::from_config(nn, &dev), &p.join(checkpoint::EMA_FILE))?),
+            false => None,
+        };
+        Ok((new_trainer(model).load_optimizer(&p.join("optim.bpk"))?, a))
     })? {
         start = step;
         trainer = tr;
         trainer.updates = step;
+        avg = a;
+    }
+    // The moving average of the weights (`train.planner_ema`), from the online weights when none was saved.
+    if t.planner_ema > 0.0 && avg.is_none() {
+        avg = Some(trainer.model.clone());
     }
     sampler.counter = start as u64;
     let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress, metrics)?;
@@ -521,9 +533,14 @@ fn train_planner(
         let mut rng = step_rng(opts.seed, 5, step);
         let v = planner_update(&mut trainer, &codes, &mut sampler, &nn.diffusion, &mut rng, &dev)
             .context("planner stage")?;
+        if let Some(b) = crate::nn::ema::decay_at(t.planner_ema, step + 1)
+            && let Some(a) = avg.take()
+        {
+            avg = Some(crate::nn::ema::ema_update(a, &trainer.model, b));
+        }
         log.record(step, &LossValues(vec![("total", v)]), &[], t, metrics)?;
         if log.checkpoint_due(step, t) {
-            save_trainer(&ckpt_dir, step, t, &trainer)?;
+            save_trainer_with(&ckpt_dir, step, t, &trainer, avg.as_ref())?;
         }
     }
     Ok(log.finish())
@@ -620,12 +637,23 @@ fn save_trainer<M: Module>(
     t: &crate::config::TrainConfig,
     trainer: &crate::nn::trainer::Trainer<M>,
 ) -> Result<()> {
+    save_trainer_with(dir, step, t, trainer, None)
+}
+
+/// [`save_trainer`], with a moving average of the weights beside them (`checkpoint::EMA_FILE`).
+fn save_trainer_with<M: Module>(
+    dir: &Path,
+    step: usize,
+    t: &crate::config::TrainConfig,
+    trainer: &crate::nn::trainer::Trainer<M>,
+    avg: Option<&M>,
+) -> Result<()> {
+    let save = |m: &M, path: PathBuf| m.clone().save_file(path).map_err(|e| anyhow::anyhow!("saving the model: {e:?}"));
     checkpoint::save(dir, step as u64 + 1, t.keep_checkpoints, |d| {
-        trainer
-            .model
-            .clone()
-            .save_file(d.join(checkpoint::MODEL_FILE))
-            .map_err(|e| anyhow::anyhow!("saving the model: {e:?}"))?;
+        save(&trainer.model, d.join(checkpoint::MODEL_FILE))?;
+        if let Some(a) = avg {
+            save(a, d.join(checkpoint::EMA_FILE))?;
+        }
         trainer.save_optimizer(&d.join("optim.bpk"))
     })?;
     Ok(())

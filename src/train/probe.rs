@@ -15,7 +15,7 @@ use crate::nn::dtamp::normalize_halves;
 use crate::nn::rng::Noise;
 use crate::nn::trainer::Trainer;
 use crate::run::{ProbeTarget, load_dtamp, run_config, run_networks};
-use crate::train::codes::{Codes, delta_tensor, planner_update};
+use crate::train::codes::{Codes, condition_tensor, planner_update};
 use crate::util::atomic_write;
 use crate::util::progress_bar;
 use crate::viz::plot::{Chart, Series, save_chart};
@@ -62,6 +62,14 @@ pub struct ProbeOpts {
     /// `unet.dim_mults` of that fresh U-Net, e.g. `1,2,2` (default: the run's); implies `--fresh`.
     #[arg(long, value_delimiter = ',')]
     pub dim_mults: Option<Vec<usize>>,
+    /// `diffusion.length_condition` on for that fresh U-Net (ε_θ conditioned on the plan's length,
+    /// a head choosing it); implies `--fresh`. Needs the run's `goal_padding` and `delta_condition`.
+    #[arg(long)]
+    pub length_condition: bool,
+    /// Also measure an exponential moving average of the updated weights with this decay β
+    /// (`train.planner_ema`), e.g. 0.995.
+    #[arg(long)]
+    pub ema: Option<f64>,
     /// Held-out sequences (validation episodes) measured.
     #[arg(long, default_value_t = 64)]
     pub sequences: usize,
@@ -101,8 +109,11 @@ pub struct PlanStats {
     pub goal_row_bias: f64,
     /// Mean |k̂ − k| in rows.
     pub goal_row_error: f64,
+    /// Mean |k̂ − k| of the length head's k̂ (a length-conditioned planner only).
+    pub length_error: Option<f64>,
     /// The same plan distances when the planner is told each sequence's true Δ (a Δ-conditioned
-    /// U-Net only): how much of the error is not knowing the plan's length.
+    /// U-Net only), or with `diffusion.length_condition` its true length k: how much of the error is
+    /// not knowing the plan's length.
     pub given_delta: Option<Box<PlanStats>>,
 }
 
@@ -122,6 +133,10 @@ pub struct ProbeReport {
     pub before: PlanStats,
     /// After `steps` more updates (absent when steps = 0).
     pub after: Option<PlanStats>,
+    /// The moving average of those updates' weights (`--ema`).
+    pub after_ema: Option<PlanStats>,
+    /// Its decay β.
+    pub ema: Option<f64>,
     pub steps: usize,
     pub lr: f64,
     pub batch: usize,
@@ -135,6 +150,8 @@ pub struct ProbeReport {
     pub condition: PlanCondition,
     /// `unet.dim_mults` of the probed U-Net.
     pub dim_mults: Vec<usize>,
+    /// `diffusion.length_condition` of the probed U-Net.
+    pub length_condition: bool,
     /// Wall seconds per planner update (data included; NaN without updates).
     pub update_s: f64,
     /// (update, training loss) every 50 updates.
@@ -237,6 +254,13 @@ fn measure(
     }
     let g0 = set.g.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
     let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
+    let length_error = match planner.planned_length(g0.clone(), g1.clone()) {
+        Some(k) => {
+            let k = to_vec(k.unsqueeze_dim::<2>(1))?;
+            Some(k.iter().zip(&set.goal_rows).map(|(&a, &b)| (a as f64 - b as f64).abs()).sum::<f64>() / b as f64)
+        }
+        None => None,
+    };
     let stats = |x: Tensor<3>, given_delta| -> Result<PlanStats> {
         let plan = normalize_halves(x.narrow(1, 1, h - 2), nn.half_dim());
         let plan = to_vec(plan.reshape([b * (h - 2), d]))?;
@@ -251,6 +275,7 @@ fn measure(
             within_delta_moving: p.within_moving,
             goal_row_bias,
             goal_row_error,
+            length_error,
             given_delta,
         })
     };
@@ -282,6 +307,7 @@ fn straight_line(set: &HeldOut, nn: &NnConfig, delta: f64) -> Result<PlanStats> 
         within_delta_moving: p.within_moving,
         goal_row_bias,
         goal_row_error,
+        length_error: None,
         given_delta: None,
     })
 }
@@ -348,7 +374,10 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         .map(|(i, k)| sq_dist(&host[(i * h + k) * d..][..d], &host[(i * h + k + 1) * d..][..d]))
         .collect();
     let spacing = steps.iter().sum::<f64>() / steps.len() as f64;
-    let set = HeldOut { g, host, delta: delta_tensor(&deltas, nn.diffusion.delta_max, &o.device), goal_rows, spacing };
+    let mut fresh_nn = nn.clone();
+    fresh_nn.diffusion.length_condition |= o.length_condition;
+    let cond = condition_tensor(&fresh_nn.diffusion, &deltas, &goal_rows, h, &o.device);
+    let set = HeldOut { g, host, delta: cond, goal_rows, spacing };
     let plan_opts = cfg.eval.planner(&nn.planner);
     let delta = cfg.eval.delta;
     let straight = straight_line(&set, &nn, delta)?;
@@ -357,32 +386,52 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         || o.latent_scale.is_some()
         || o.prediction.is_some()
         || o.condition.is_some()
-        || o.dim_mults.is_some();
-    let mut fresh_nn = nn.clone();
+        || o.dim_mults.is_some()
+        || o.length_condition;
     fresh_nn.unet.dim = o.unet_dim.unwrap_or(nn.unet.dim);
     fresh_nn.unet.dim_mults = o.dim_mults.clone().unwrap_or_else(|| nn.unet.dim_mults.clone());
 
     fresh_nn.diffusion.latent_scale = o.latent_scale.unwrap_or(nn.diffusion.latent_scale);
     fresh_nn.diffusion.prediction = o.prediction.unwrap_or(nn.diffusion.prediction);
     fresh_nn.diffusion.condition = o.condition.unwrap_or(nn.diffusion.condition);
-    fresh_nn.validate().context("the fresh U-Net's settings (--unet-dim, --dim-mults, --latent-scale)")?;
+    fresh_nn
+        .validate()
+        .context("the fresh U-Net's settings (--unet-dim, --dim-mults, --latent-scale, --length-condition)")?;
     let start = if fresh { Planner::from_config(&fresh_nn, &train_dev) } else { trained.planner };
     let before = measure(&start.valid(), &nn, &plan_opts, &set, delta, o.seed)?;
 
+    if let Some(b) = o.ema
+        && !(b.is_finite() && (0.0..1.0).contains(&b))
+    {
+        bail!("--ema {b}: the decay must be in [0, 1)");
+    }
     let mut losses = Vec::new();
     let mut update_s = f64::NAN;
+    let mut after_ema = None;
     let after = if o.steps > 0 {
         // The training frames are encoded only when the planner is trained further.
         let train_codes = Codes::encode(&model, &nn, &train_sampler, train_data.frames(), &o.device)?;
+        let mut avg = o.ema.map(|_| start.clone());
         let mut trainer = Trainer::new(start, lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
         let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ 0x52);
         let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
         let mut window = 0.0;
         let t0 = std::time::Instant::now();
         for step in 0..o.steps {
-            let v =
-                planner_update(&mut trainer, &train_codes, &mut train_sampler, &nn.diffusion, &mut rng, &train_dev)?;
+            let v = planner_update(
+                &mut trainer,
+                &train_codes,
+                &mut train_sampler,
+                &fresh_nn.diffusion,
+                &mut rng,
+                &train_dev,
+            )?;
             window += v;
+            if let Some(b) = o.ema.and_then(|b| crate::nn::ema::decay_at(b, step + 1))
+                && let Some(a) = avg.take()
+            {
+                avg = Some(crate::nn::ema::ema_update(a, &trainer.model, b));
+            }
             if (step + 1) % 50 == 0 || step + 1 == o.steps {
                 let n = (step % 50 + 1) as f64;
                 losses.push((step + 1, window / n));
@@ -393,6 +442,9 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         }
         bar.finish_and_clear();
         update_s = t0.elapsed().as_secs_f64() / o.steps as f64;
+        if let Some(a) = avg {
+            after_ema = Some(measure(&a.valid(), &nn, &plan_opts, &set, delta, o.seed)?);
+        }
         Some(measure(&trainer.model.valid(), &nn, &plan_opts, &set, delta, o.seed)?)
     } else {
         None
@@ -406,6 +458,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         straight_line: straight,
         before,
         after,
+        after_ema,
+        ema: o.ema,
         steps: o.steps,
         lr,
         batch,
@@ -415,6 +469,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         prediction: fresh_nn.diffusion.prediction,
         condition: fresh_nn.diffusion.condition,
         dim_mults: fresh_nn.unet.dim_mults.clone(),
+        length_condition: fresh_nn.diffusion.length_condition,
         update_s,
         losses,
     };
@@ -453,8 +508,12 @@ impl ProbeReport {
                 )
             };
             let mut r = format!("| {name} | {loss} | {} \n", cells(s));
+            if let Some(e) = s.length_error {
+                r += &format!("| {name}: its length head's abs(k̂ − k) = {e:.2} rows | | | | | | | |\n");
+            }
             if let Some(g) = &s.given_delta {
-                r += &format!("| {name}, told the true Δ | | {} \n", cells(g));
+                let told = if self.length_condition { "length k" } else { "Δ" };
+                r += &format!("| {name}, told the true {told} | | {} \n", cells(g));
             }
             r
         };
@@ -473,12 +532,13 @@ impl ProbeReport {
         m += &row("straight line g_0 → g_goal (renormalised)", &self.straight_line);
         let name = if self.fresh {
             format!(
-                "fresh U-Net (dim {} × {:?}, latent scale {}, {} prediction, {:?} condition)",
+                "fresh U-Net (dim {} × {:?}, latent scale {}, {} prediction, {:?} condition{})",
                 self.unet_dim,
                 self.dim_mults,
                 self.latent_scale,
                 self.prediction.name(),
-                self.condition
+                self.condition,
+                if self.length_condition { ", length-conditioned" } else { "" }
             )
         } else {
             "the run's planner".into()
@@ -490,6 +550,9 @@ impl ProbeReport {
                 self.steps, self.lr, self.batch, self.update_s
             );
             m += &row(&name, a);
+        }
+        if let (Some(a), Some(b)) = (&self.after_ema, self.ema) {
+            m += &row(&format!("their moving average (β = {b})"), a);
         }
         let levels =
             |s: &PlanStats| s.loss_by_level.iter().map(|(n, l)| format!("n = {n}: {l:.4}")).collect::<Vec<_>>();

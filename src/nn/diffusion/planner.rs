@@ -6,6 +6,7 @@
 use crate::nn::config::{NnConfig, PlanCondition, PlannerConfig, Prediction, UnetConfig};
 use crate::nn::diffusion::unet::{DeltaCondition, TemporalUnet};
 use crate::nn::diffusion::{Inpaint, NoiseSchedule, sample, scheduler_for};
+use crate::nn::models::mlp::Mlp;
 use crate::nn::rng::{Noise, bernoulli_column, gaussian_like};
 use anyhow::{Result, bail};
 use burn::prelude::*;
@@ -26,6 +27,9 @@ pub struct Planner {
     /// How ε_θ sees g_0 and g_goal (`diffusion.condition`).
     #[module(skip)]
     condition: PlanCondition,
+    /// `diffusion.length_condition`: logits of k ∈ 1 … H−1 (the intervals until the goal row)
+    /// from s·g_0 ‖ s·g_goal; ε_θ is then conditioned on k/(H−1) in place of Δ/Δ_max.
+    length_head: Option<Mlp>,
 }
 
 impl Planner {
@@ -61,7 +65,14 @@ impl Planner {
             latent_scale: 1.0,
             prediction: Prediction::Epsilon,
             condition,
+            length_head: None,
         }
+    }
+
+    /// Conditions ε_θ on the plan's length and adds the head that chooses it (`diffusion.length_condition`).
+    pub fn with_length_head(mut self, transition_dim: usize, device: &Device) -> Planner {
+        self.length_head = Some(Mlp::new(2 * transition_dim, &[256, 256], self.horizon - 1, true, device));
+        self
     }
 
     /// Diffuses s·g instead of g (and returns samples divided by s): milestone halves are unit
@@ -81,9 +92,40 @@ impl Planner {
     /// The planner over D-dimensional milestones described by `nn`.
     pub fn from_config(nn: &NnConfig, device: &Device) -> Planner {
         let d = &nn.diffusion;
-        Planner::conditioned(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, d.condition, device)
+        let p = Planner::conditioned(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, d.condition, device)
             .with_latent_scale(d.latent_scale)
-            .with_prediction(d.prediction)
+            .with_prediction(d.prediction);
+        if d.length_condition { p.with_length_head(nn.goal_dim, device) } else { p }
+    }
+
+    /// Whether ε_θ's Δ input is the plan's length k/(H−1) (`diffusion.length_condition`).
+    pub fn is_length_conditioned(&self) -> bool {
+        self.length_head.is_some()
+    }
+
+    /// Logits (B, H−1) of the plan's length k = 1 … H−1 from g_0 and g_goal (B, C); `None` without a
+    /// length head.
+    fn length_logits(&self, g0: Tensor<2>, g_goal: Tensor<2>) -> Option<Tensor<2>> {
+        let s = self.latent_scale;
+        self.length_head.as_ref().map(|m| m.forward(Tensor::cat(vec![g0.mul_scalar(s), g_goal.mul_scalar(s)], 1)))
+    }
+
+    /// Cross-entropy of the length head on sequences (B, H, C) whose goal rows are `k` (each in
+    /// 1 … H−1); `None` without a length head.
+    pub fn length_loss(&self, g: Tensor<3>, k: &[usize]) -> Option<Tensor<1>> {
+        let h = self.horizon;
+        let logits = self.length_logits(row(&g, 0), row(&g, h - 1))?;
+        let [b, classes] = logits.dims();
+        let onehot: Vec<f32> =
+            k.iter().flat_map(|&k| (1..=classes).map(move |j| if j == k { 1.0 } else { 0.0 })).collect();
+        let onehot = Tensor::<2>::from_data(TensorData::new(onehot, [b, classes]), &logits.device());
+        let logp = burn::tensor::activation::log_softmax(logits, 1);
+        Some((logp * onehot).sum_dim(1).mean().neg())
+    }
+
+    /// The length head's k̂ (the most probable k ∈ 1 … H−1) per sequence; `None` without a length head.
+    pub fn planned_length(&self, g0: Tensor<2>, g_goal: Tensor<2>) -> Option<Tensor<1>> {
+        self.length_logits(g0, g_goal).map(|l| l.argmax(1).float().squeeze_dim(1).add_scalar(1.0))
     }
 
     pub fn schedule(&self) -> &NoiseSchedule {
@@ -164,7 +206,9 @@ impl Planner {
         opts: &PlannerConfig,
         noise: &mut Noise,
     ) -> Result<Tensor<3>> {
-        self.sample_at(g0, g_goal, None, opts, noise)
+        // A length-conditioned planner plans as many intervals as its head expects.
+        let length = self.planned_length(g0.clone(), g_goal.clone()).map(|k| k.div_scalar((self.horizon - 1) as f64));
+        self.sample_at(g0, g_goal, length, opts, noise)
     }
 
     /// [`Planner::sample`] with an optional Δ/Δ_max per row (B) in place of `planner.delta_target`:
