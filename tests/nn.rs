@@ -413,19 +413,31 @@ fn residual_planner_learns_paths_and_guidance_shortens_them() {
     planner_learns_paths_with(Prediction::X0, PlanCondition::Residual);
 }
 
+/// The small Δ-conditioned U-Net of the synthetic planner tests.
+fn path_unet(condition_dropout: f64) -> UnetConfig {
+    UnetConfig { dim: 32, dim_mults: vec![1, 2], kernel: 5, groups: 8, delta_condition: true, condition_dropout }
+}
+
+/// Their sampler: 10 DDIM steps or DDPM-300, no guidance.
+fn path_sampler(sampler: SamplerKind) -> PlannerConfig {
+    PlannerConfig {
+        sampler,
+        noise_scale: 0.5,
+        ddim_steps: 10,
+        ddim_eta: 0.0,
+        clip_x0: 1.6,
+        guidance: false,
+        guidance_beta: 0.5,
+        delta_target: 0.5,
+    }
+}
+
 fn planner_learns_paths(prediction: Prediction) {
     planner_learns_paths_with(prediction, PlanCondition::Inpaint)
 }
 
 fn planner_learns_paths_with(prediction: Prediction, condition: PlanCondition) {
-    let unet = UnetConfig {
-        dim: 32,
-        dim_mults: vec![1, 2],
-        kernel: 5,
-        groups: 8,
-        delta_condition: true,
-        condition_dropout: 0.2,
-    };
+    let unet = path_unet(0.2);
     let device = train_device();
     let mut r = rng(7);
     let planner = Planner::conditioned(&unet, 2, H, 300, 0.008, condition, &device).with_prediction(prediction);
@@ -442,16 +454,7 @@ fn planner_learns_paths_with(prediction: Prediction, condition: PlanCondition) {
     let g1 = x.narrow(1, H - 1, 1).squeeze_dim::<2>(1);
     // x̂_0 clipping: with the cosine schedule's β_{N−1} = 0.999 the first reverse step multiplies
     // errors of ε̂ by 1/√α_{N−1} ≈ 32, which a briefly trained ε_θ does not survive unclipped.
-    let base = PlannerConfig {
-        sampler: SamplerKind::Ddpm,
-        noise_scale: 0.5,
-        ddim_steps: 10,
-        ddim_eta: 0.0,
-        clip_x0: 1.6,
-        guidance: false,
-        guidance_beta: 0.5,
-        delta_target: 0.5,
-    };
+    let base = path_sampler(SamplerKind::Ddpm);
     let stats = |opts: &PlannerConfig| {
         path_stats(planner.sample(g0.clone(), g1.clone(), opts, &mut Noise::Shared(&mut rng(9))).unwrap())
     };
@@ -491,7 +494,8 @@ fn walk_batch(b: usize, device: &Device, r: &mut ChaCha8Rng) -> (Tensor<3>, Vec<
     let mut ks = Vec::with_capacity(b);
     for _ in 0..b {
         let k = r.random_range(1..H);
-        let (x0, y0, a) = (r.random_range(-0.5..0.5), r.random_range(-0.5..0.5), r.random_range(0.0..6.283f32));
+        let (x0, y0, a) =
+            (r.random_range(-0.5..0.5), r.random_range(-0.5..0.5), r.random_range(0.0..std::f32::consts::TAU));
         for j in 0..H {
             let t = 0.2 * j.min(k) as f32;
             xs.extend([x0 + t * a.cos(), y0 + t * a.sin()]);
@@ -505,14 +509,7 @@ fn walk_batch(b: usize, device: &Device, r: &mut ChaCha8Rng) -> (Tensor<3>, Vec<
 /// on its k̂ reach the goal at row k̂ and hold it.
 #[test]
 fn a_length_conditioned_planner_reaches_the_goal_at_the_planned_row() {
-    let unet = UnetConfig {
-        dim: 32,
-        dim_mults: vec![1, 2],
-        kernel: 5,
-        groups: 8,
-        delta_condition: true,
-        condition_dropout: 0.1,
-    };
+    let unet = path_unet(0.1);
     let device = train_device();
     let mut r = rng(11);
     let planner = Planner::conditioned(&unet, 2, H, 300, 0.008, PlanCondition::Residual, &device)
@@ -543,16 +540,7 @@ fn a_length_conditioned_planner_reaches_the_goal_at_the_planned_row() {
     let k_hat = to_vec(planner.planned_length(g0.clone(), g1.clone()).unwrap());
     let right = k_hat.iter().zip(&ks).filter(|(a, b)| (**a - **b as f32).abs() < 0.5).count();
     assert!(right >= 48, "the length head is right on {right} of 64 walks");
-    let opts = PlannerConfig {
-        sampler: SamplerKind::Ddim,
-        noise_scale: 0.5,
-        ddim_steps: 10,
-        ddim_eta: 0.0,
-        clip_x0: 1.6,
-        guidance: false,
-        guidance_beta: 0.5,
-        delta_target: 0.5,
-    };
+    let opts = path_sampler(SamplerKind::Ddim);
     let plan = to_vec(planner.sample(g0, g1, &opts, &mut Noise::Shared(&mut rng(13))).unwrap());
     // The first planned row within 0.1 of the goal, against the head's k̂.
     let mut off = 0.0;

@@ -39,7 +39,7 @@ pub const EVERY: usize = 10;
 /// refreshed then: β^EVERY for a per-update β, but no more than (1 + n)/(10 + n), so the first
 /// updates are not averaged with the initial weights for long.
 pub fn decay_at(decay: f64, n: usize) -> Option<f64> {
-    (n % EVERY == 0).then(|| decay.powi(EVERY as i32).min((1.0 + n as f64) / (10.0 + n as f64)))
+    n.is_multiple_of(EVERY).then(|| decay.powi(EVERY as i32).min((1.0 + n as f64) / (10.0 + n as f64)))
 }
 
 /// θ̄ ← β θ̄ + (1 − β) θ: `avg` moved toward `online` (a module of the same structure).
@@ -61,7 +61,7 @@ mod tests {
     fn params(m: &Mlp) -> Vec<f32> {
         let mut c = Collect(Vec::new());
         m.visit(&mut c);
-        c.0.into_iter().flat_map(|t| t.into_data().to_vec::<f32>().unwrap()).collect()
+        c.0.into_iter().flat_map(|t| t.into_data().try_to_vec::<f32>().unwrap()).collect()
     }
 
     #[test]

@@ -122,7 +122,7 @@ mod tests {
         let mut d = NnConfig::state().diffusion;
         d.length_condition = false;
         let v = |d: &crate::nn::config::DiffusionConfig| {
-            condition_tensor(d, &[16, 8], &[3, 15], 16, &device).into_data().to_vec::<f32>().unwrap()
+            condition_tensor(d, &[16, 8], &[3, 15], 16, &device).into_data().try_to_vec::<f32>().unwrap()
         };
         assert_eq!(v(&d), vec![1.0, 0.5]);
         d.length_condition = true;
