@@ -168,10 +168,9 @@ pub fn load_dtamp(run: &Path, nn: &NnConfig, device: &Device) -> Result<Dtamp> {
     let planner_dir = RunDir::new(run).checkpoints(Stage::Planner);
     if let Some((_, p)) = checkpoint::latest_valid(&planner_dir, |w| eprintln!("warning: {w}")) {
         // The moving average of the weights when the stage kept one (`train.planner_ema`).
-        let ema = p.join(checkpoint::EMA_FILE);
-        dtamp.planner = match ema.exists() {
-            true => checkpoint::load_file(dtamp.planner, &ema)?,
-            false => checkpoint::load_model(dtamp.planner, &p)?,
+        dtamp.planner = match checkpoint::load_average(dtamp.planner.clone(), &p)? {
+            Some(avg) => avg,
+            None => checkpoint::load_model(dtamp.planner, &p)?,
         };
     }
     Ok(dtamp)

@@ -52,6 +52,33 @@ pub fn ema_update<M: Module>(avg: M, online: &M, decay: f64) -> M {
     out
 }
 
+/// A module's moving average, refreshed after each update on [`decay_at`]'s schedule.
+pub struct Ema<M> {
+    decay: f64,
+    avg: Option<M>,
+}
+
+impl<M: Module> Ema<M> {
+    /// An average with per-update decay β, starting from `avg`.
+    pub fn new(decay: f64, avg: M) -> Self {
+        Ema { decay, avg: Some(avg) }
+    }
+
+    /// After update `n` (counting from 1): folds `online` into the average when a refresh is due.
+    pub fn refresh(&mut self, online: &M, n: usize) {
+        if let Some(b) = decay_at(self.decay, n)
+            && let Some(a) = self.avg.take()
+        {
+            self.avg = Some(ema_update(a, online, b));
+        }
+    }
+
+    /// The averaged module.
+    pub fn average(&self) -> &M {
+        self.avg.as_ref().expect("the average is only taken inside `refresh`")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -77,5 +104,20 @@ mod tests {
         assert_eq!(decay_at(0.995, 10), Some(11.0 / 20.0));
         assert_eq!(decay_at(0.995, 11), None);
         assert_eq!(decay_at(0.995, 10_000), Some(0.995f64.powi(10)));
+    }
+
+    #[test]
+    fn the_holder_refreshes_only_every_tenth_update() {
+        let device = DeviceSpec::Cpu.device();
+        let (a, b) = (Mlp::new(3, &[4], 2, true, &device), Mlp::new(3, &[4], 2, true, &device));
+        let (pa, pb) = (params(&a), params(&b));
+        let mut ema = Ema::new(0.995, a);
+        ema.refresh(&b, 9);
+        assert_eq!(params(ema.average()), pa, "no refresh after update 9");
+        ema.refresh(&b, 10);
+        let w = 11.0 / 20.0;
+        for ((x, y), z) in pa.iter().zip(&pb).zip(&params(ema.average())) {
+            assert!((z - (w * x + (1.0 - w) * y)).abs() < 1e-6, "{z}: refreshed with β = 11/20 after update 10");
+        }
     }
 }

@@ -32,6 +32,13 @@ pub fn load_file<M: burn::module::Module>(model: M, file: &Path) -> Result<M> {
     model.try_load_file(file).map_err(|e| anyhow::anyhow!("{}: {e:?}", file.display()))
 }
 
+/// The moving average of the weights saved beside checkpoint `ckpt`'s (`EMA_FILE`), loaded into
+/// `model`; `None` when the checkpoint has none.
+pub fn load_average<M: burn::module::Module>(model: M, ckpt: &Path) -> Result<Option<M>> {
+    let file = ckpt.join(EMA_FILE);
+    if file.exists() { load_file(model, &file).map(Some) } else { Ok(None) }
+}
+
 pub fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {

@@ -115,6 +115,8 @@ mod tests {
     use super::{condition_tensor, pad_to_goal};
     use crate::nn::config::NnConfig;
     use crate::nn::device::DeviceSpec;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
 
     #[test]
     fn the_condition_is_the_goal_row_with_length_conditioning_and_delta_without() {
@@ -128,8 +130,6 @@ mod tests {
         d.length_condition = true;
         assert_eq!(v(&d), vec![3.0 / 15.0, 1.0]);
     }
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
 
     #[test]
     fn goal_padding_keeps_a_prefix_and_repeats_its_last_frame() {

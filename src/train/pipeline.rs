@@ -19,6 +19,7 @@ use crate::nn::config::{NnConfig, ObsMode};
 use crate::nn::device::with_cpu_threads;
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::{Dtamp, dtamp_trainer};
+use crate::nn::ema::Ema;
 use crate::nn::models::lmp::{Lmp, lmp_trainer};
 use crate::nn::trainer::{LossValues, Trainer};
 use crate::run::{RunDir, Stage};
@@ -503,24 +504,20 @@ fn train_planner(
     let new_trainer = |p: Planner| Trainer::new(p, t.planner_lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
     let mut trainer = new_trainer(dtamp.planner);
     let mut start = 0;
-    let mut avg = None;
+    let mut saved = None;
     if let Some((step, (tr, a))) = resume_point(&ckpt_dir, opts.resume, |p| {
         let model = checkpoint::load_model(Planner::from_config(nn, &dev), p)?;
-        let a = match p.join(checkpoint::EMA_FILE).exists() {
-            true => Some(checkpoint::load_file(Planner::from_config(nn, &dev), &p.join(checkpoint::EMA_FILE))?),
-            false => None,
-        };
+        let a = checkpoint::load_average(Planner::from_config(nn, &dev), p)?;
         Ok((new_trainer(model).load_optimizer(&p.join("optim.bpk"))?, a))
     })? {
         start = step;
         trainer = tr;
         trainer.updates = step;
-        avg = a;
+        saved = a;
     }
     // The moving average of the weights (`train.planner_ema`), from the online weights when none was saved.
-    if t.planner_ema > 0.0 && avg.is_none() {
-        avg = Some(trainer.model.clone());
-    }
+    let mut avg =
+        (t.planner_ema > 0.0).then(|| Ema::new(t.planner_ema, saved.take().unwrap_or_else(|| trainer.model.clone())));
     sampler.counter = start as u64;
     let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress, metrics)?;
     if start >= t.planner_steps {
@@ -533,14 +530,12 @@ fn train_planner(
         let mut rng = step_rng(opts.seed, 5, step);
         let v = planner_update(&mut trainer, &codes, &mut sampler, &nn.diffusion, &mut rng, &dev)
             .context("planner stage")?;
-        if let Some(b) = crate::nn::ema::decay_at(t.planner_ema, step + 1)
-            && let Some(a) = avg.take()
-        {
-            avg = Some(crate::nn::ema::ema_update(a, &trainer.model, b));
+        if let Some(a) = avg.as_mut() {
+            a.refresh(&trainer.model, step + 1);
         }
         log.record(step, &LossValues(vec![("total", v)]), &[], t, metrics)?;
         if log.checkpoint_due(step, t) {
-            save_trainer_with(&ckpt_dir, step, t, &trainer, avg.as_ref())?;
+            save_trainer_with(&ckpt_dir, step, t, &trainer, avg.as_ref().map(Ema::average))?;
         }
     }
     Ok(log.finish())

@@ -411,7 +411,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
     let after = if o.steps > 0 {
         // The training frames are encoded only when the planner is trained further.
         let train_codes = Codes::encode(&model, &nn, &train_sampler, train_data.frames(), &o.device)?;
-        let mut avg = o.ema.map(|_| start.clone());
+        let mut avg = o.ema.map(|b| crate::nn::ema::Ema::new(b, start.clone()));
         let mut trainer = Trainer::new(start, lr, nn.dtamp.adam_eps, nn.dtamp.grad_clip);
         let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ 0x52);
         let bar = progress_bar(o.steps as u64, o.show_progress, "planner updates");
@@ -427,10 +427,8 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
                 &train_dev,
             )?;
             window += v;
-            if let Some(b) = o.ema.and_then(|b| crate::nn::ema::decay_at(b, step + 1))
-                && let Some(a) = avg.take()
-            {
-                avg = Some(crate::nn::ema::ema_update(a, &trainer.model, b));
+            if let Some(a) = avg.as_mut() {
+                a.refresh(&trainer.model, step + 1);
             }
             if (step + 1) % 50 == 0 || step + 1 == o.steps {
                 let n = (step % 50 + 1) as f64;
@@ -443,7 +441,7 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         bar.finish_and_clear();
         update_s = t0.elapsed().as_secs_f64() / o.steps as f64;
         if let Some(a) = avg {
-            after_ema = Some(measure(&a.valid(), &nn, &plan_opts, &set, delta, o.seed)?);
+            after_ema = Some(measure(&a.average().valid(), &nn, &plan_opts, &set, delta, o.seed)?);
         }
         Some(measure(&trainer.model.valid(), &nn, &plan_opts, &set, delta, o.seed)?)
     } else {
