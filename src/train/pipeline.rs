@@ -517,7 +517,7 @@ fn train_planner(
     }
     // The moving average of the weights (`train.planner_ema`), from the online weights when none was saved.
     let mut avg =
-        (t.planner_ema > 0.0).then(|| Ema::new(t.planner_ema, saved.take().unwrap_or_else(|| trainer.model.clone())));
+        (t.planner_ema > 0.0).then(|| Ema::new(t.planner_ema, saved.unwrap_or_else(|| trainer.model.clone())));
     sampler.counter = start as u64;
     let mut log = StageLog::new("planner", t.planner_steps, start, opts.show_progress, metrics)?;
     if start >= t.planner_steps {
