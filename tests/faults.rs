@@ -121,6 +121,22 @@ fn non_finite_values_in_a_dataset_are_refused_naming_file_dataset_and_frame() {
 }
 
 #[test]
+fn a_state_width_no_feature_layout_has_is_refused_naming_both() {
+    let cfg = tiny();
+    let dir = temp_dir("state-dim");
+    collect(&cfg, &dir, 300, 2, 7, false, false).unwrap();
+    let mut nn = dtamp::nn::config::NnConfig::tiny();
+    nn.obs = dtamp::nn::config::ObsMode::State;
+    nn.state_dim = 55;
+    let err = dtamp::data::batch::open_play_data(&dir, &nn, "mine.toml").err().unwrap().to_string();
+    assert!(err.contains("state_dim = 55 (mine.toml)") && err.contains("51") && err.contains("60"), "{err}");
+    for d in [51, 60] {
+        nn.state_dim = d;
+        assert!(dtamp::data::batch::open_play_data(&dir, &nn, "mine.toml").is_ok(), "state_dim = {d}");
+    }
+}
+
+#[test]
 fn a_locked_run_or_report_folder_refuses_a_second_writer_before_any_work() {
     let mut cfg = tiny();
     let root = temp_dir("run-lock");

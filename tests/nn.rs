@@ -816,11 +816,13 @@ fn the_padding_mask_leaves_padded_steps_out_of_the_likelihood() {
     let mut nn = NnConfig::tiny();
     nn.obs = ObsMode::State;
     nn.lmp.mask_padding = true;
-    let d = nn.state_dim;
+    // The sampler writes every state feature; a 51-feature network reads each frame's leading 51.
+    let d = dtamp::data::features::STATE_DIM;
+    assert_eq!(nn.state_dim, dtamp::data::features::BASE_STATE_DIM);
     let raw = dtamp::data::sampler::LmpBatch {
         b: 2,
         t: 4,
-        obs: vec![0.0; 2 * 4 * d],
+        obs: (0..2 * 4 * d).map(|i| i as f32).collect(),
         goal: vec![0.0; 2 * d],
         actions: vec![0.0; 2 * 4 * 7],
         proprio: vec![0.0; 2 * 4 * nn.proprio_dim],
@@ -828,6 +830,10 @@ fn the_padding_mask_leaves_padded_steps_out_of_the_likelihood() {
     };
     let t = dtamp::data::batch::lmp_tensors(raw, &nn, &device);
     assert_eq!(to_vec(t.mask.expect("mask_padding")), vec![1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+    let Obs::State(x) = &t.obs else { panic!("state observations") };
+    assert_eq!(x.dims(), [2, 4, nn.state_dim]);
+    let want: Vec<f32> = (0..8).flat_map(|f| (0..nn.state_dim).map(move |k| (f * d + k) as f32)).collect();
+    assert_eq!(to_vec(x.clone()), want, "the leading features of every frame");
 }
 
 #[test]

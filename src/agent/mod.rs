@@ -134,11 +134,13 @@ pub fn observation_tensor(nn: &NnConfig, norm: &MinMaxNormalizer, dev: &Device, 
             Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, 1, 3, s, s]), dev))
         }
         ObsMode::State => {
-            let mut v = vec![0.0; b * STATE_DIM];
-            for (o, out) in obs.iter().zip(v.chunks_mut(STATE_DIM)) {
-                norm.apply_into(&o.state, out);
+            // The network's leading `state_dim` features (the relative positions only when it reads them).
+            let d = nn.state_dim;
+            let mut v = vec![0.0; b * d];
+            for (o, out) in obs.iter().zip(v.chunks_mut(d)) {
+                norm.apply_into(&o.state[..d], out);
             }
-            Obs::State(Tensor::from_data(TensorData::new(v, [b, 1, STATE_DIM]), dev))
+            Obs::State(Tensor::from_data(TensorData::new(v, [b, 1, d]), dev))
         }
     }
 }

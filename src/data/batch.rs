@@ -3,6 +3,7 @@
 //! batcher of burn's examples).
 
 use super::augment::AugmentConfig;
+use super::features::BASE_STATE_DIM;
 use super::sampler::{PlayData, STATE_DIM, SamplerConfig};
 use super::store::{Dataset, read_episode_with};
 use crate::nn::config::{NnConfig, ObsMode};
@@ -38,6 +39,12 @@ pub fn open_play_data(data_dir: &Path, nn: &NnConfig, nn_name: &str) -> Result<(
             ds.meta.static_size,
             nn.image_size,
             nn.image_size
+        );
+    }
+    if nn.obs == ObsMode::State && nn.state_dim != BASE_STATE_DIM && nn.state_dim != STATE_DIM {
+        bail!(
+            "state_dim = {} ({nn_name}): state mode reads {BASE_STATE_DIM} features (without the blocks' positions relative to the TCP) or {STATE_DIM} (with them)",
+            nn.state_dim
         );
     }
     // State-observation networks read no pixels: their training data skips the images.
@@ -84,7 +91,12 @@ pub fn obs_tensor(v: Vec<f32>, b: usize, t: usize, nn: &NnConfig, device: &Devic
             let s = nn.image_size;
             Obs::Rgb(Tensor::from_data(TensorData::new(v, [b, t, 3, s, s]), device))
         }
-        ObsMode::State => Obs::State(Tensor::from_data(TensorData::new(v, [b, t, STATE_DIM]), device)),
+        ObsMode::State => {
+            // Networks of `state_dim` < STATE_DIM read each frame's leading features only.
+            let d = nn.state_dim;
+            let v = if d == STATE_DIM { v } else { v.chunks(STATE_DIM).flat_map(|r| &r[..d]).copied().collect() };
+            Obs::State(Tensor::from_data(TensorData::new(v, [b, t, d]), device))
+        }
     }
 }
 

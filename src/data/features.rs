@@ -1,7 +1,9 @@
 //! What a network reads of a state: robot_obs ‖ scene_obs with every Euler angle as (sin, cos),
 //! continuous where the raw angle wraps at ±π (CALVIN's neutral TCP roll sits there, and min–max
-//! scaling would throw a still hand from one end of the range to the other). Built in one place for
-//! the training frames and for what an agent observes.
+//! scaling would throw a still hand from one end of the range to the other), then each block's
+//! position relative to the TCP. Built in one place for the training frames and for what an agent
+//! observes. A network with `state_dim = BASE_STATE_DIM` reads the first 51 features only (the
+//! layout before the relative positions).
 
 use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 
@@ -10,8 +12,13 @@ use crate::sim::env::{ROBOT_OBS_DIM, SCENE_OBS_DIM};
 pub const ROBOT_FEATURES: usize = ROBOT_OBS_DIM + 3;
 /// scene_obs features: the 6 door / light values, then per block xyz and sin, cos of its Euler xyz.
 pub const SCENE_FEATURES: usize = SCENE_OBS_DIM + 9;
-/// The state vector of the state variant (51).
-pub const STATE_DIM: usize = ROBOT_FEATURES + SCENE_FEATURES;
+/// robot_obs and scene_obs features without the relative positions (51).
+pub const BASE_STATE_DIM: usize = ROBOT_FEATURES + SCENE_FEATURES;
+/// Each block's xyz minus the TCP's (ours: the hand-to-block offset a grasp needs, which min–max
+/// scaling of the two absolute positions would otherwise leave the network to rebuild).
+pub const RELATIVE_FEATURES: usize = 9;
+/// The whole state vector of the state variant (60).
+pub const STATE_DIM: usize = BASE_STATE_DIM + RELATIVE_FEATURES;
 /// Where the last gripper command (robot_obs[14]) sits among the features.
 pub const GRIPPER_COMMAND: usize = ROBOT_FEATURES - 1;
 
@@ -35,6 +42,9 @@ pub fn state_features(robot_obs: &[f64], scene_obs: &[f64]) -> [f32; STATE_DIM] 
     scene_obs[..6].iter().for_each(|&x| push(x));
     for b in 0..3 {
         pose(&scene_obs[6 + 6 * b..12 + 6 * b], &mut push);
+    }
+    for b in 0..3 {
+        (0..3).for_each(|k| push(scene_obs[6 + 6 * b + k] - robot_obs[k]));
     }
     debug_assert_eq!(i, STATE_DIM);
     v
@@ -60,6 +70,30 @@ mod tests {
             (a[3], a[6]),
             ((std::f64::consts::PI - 1e-3).sin() as f32, (std::f64::consts::PI - 1e-3).cos() as f32)
         );
-        assert_eq!(STATE_DIM, 51);
+        assert_eq!(STATE_DIM, 60);
+    }
+
+    #[test]
+    fn the_relative_features_are_each_block_minus_the_tcp() {
+        let mut r = [0.0; ROBOT_OBS_DIM];
+        let mut s = [0.0; SCENE_OBS_DIM];
+        r[..3].copy_from_slice(&[0.1, -0.2, 0.5]);
+        for b in 0..3 {
+            s[6 + 6 * b..9 + 6 * b].copy_from_slice(&[0.3 * b as f64, 0.1, 0.45 + 0.01 * b as f64]);
+        }
+        let f = state_features(&r, &s);
+        for b in 0..3 {
+            let rel = &f[BASE_STATE_DIM + 3 * b..BASE_STATE_DIM + 3 * b + 3];
+            let want = [0.3 * b as f64 - 0.1, 0.3, -0.05 + 0.01 * b as f64];
+            for k in 0..3 {
+                assert!((rel[k] as f64 - want[k]).abs() < 1e-6, "block {b}: {rel:?} against {want:?}");
+            }
+        }
+        // The leading BASE_STATE_DIM features keep the layout before the offsets: the absolute
+        // block positions after the robot features and the 6 door / light values.
+        for b in 0..3 {
+            let at = ROBOT_FEATURES + 6 + 9 * b;
+            assert_eq!(&f[at..at + 3], &[(0.3 * b as f64) as f32, 0.1, (0.45 + 0.01 * b as f64) as f32]);
+        }
     }
 }

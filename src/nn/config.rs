@@ -61,7 +61,8 @@ pub struct NnConfig {
     pub obs: ObsMode,
     /// Square RGB image side (rgb mode).
     pub image_size: usize,
-    /// State vector size (state mode: the 51 state features, `data::features`).
+    /// State features a network reads (state mode: 51, or 60 with the blocks' positions relative to
+    /// the TCP; `data::features`).
     pub state_dim: usize,
     /// Width of the robot's proprioception (the 18 robot features), which `lmp.decoder_proprio`
     /// feeds the skill decoder.
