@@ -5,6 +5,7 @@
 use crate::agent::dtamp::DtampPolicy;
 use crate::agent::play_lmp::LmpPolicy;
 use crate::config::Config;
+use crate::data::features::state_width_error;
 use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::NnConfig;
 use crate::nn::dtamp::Dtamp;
@@ -149,6 +150,9 @@ pub fn run_networks(run: &Path, cfg: &Config) -> Result<(NnConfig, MinMaxNormali
     let nn_file = RunDir::new(run).nn_config();
     let base = if nn_file.exists() { NnConfig::load(&nn_file)? } else { nn_config(cfg)? };
     let nn = cfg.train.method.networks(&base);
+    if let Some(e) = (nn.obs == crate::nn::config::ObsMode::State).then(|| state_width_error(nn.state_dim)).flatten() {
+        bail!("{e} ({})", nn_file.display());
+    }
     let norm_file = RunDir::new(run).state_normalizer();
     let state_norm: MinMaxNormalizer = match std::fs::read_to_string(&norm_file) {
         Ok(text) => serde_json::from_str(&text).with_context(|| format!("reading {}", norm_file.display()))?,

@@ -129,7 +129,10 @@ fn a_state_width_no_feature_layout_has_is_refused_naming_both() {
     nn.obs = dtamp::nn::config::ObsMode::State;
     nn.state_dim = 55;
     let err = dtamp::data::batch::open_play_data(&dir, &nn, "mine.toml").err().unwrap().to_string();
-    assert!(err.contains("state_dim = 55 (mine.toml)") && err.contains("51") && err.contains("60"), "{err}");
+    assert!(
+        err.contains("state_dim = 55") && err.contains("(mine.toml)") && err.contains("51") && err.contains("60"),
+        "{err}"
+    );
     for d in [51, 60] {
         nn.state_dim = d;
         assert!(dtamp::data::batch::open_play_data(&dir, &nn, "mine.toml").is_ok(), "state_dim = {d}");

@@ -3,7 +3,7 @@
 //! batcher of burn's examples).
 
 use super::augment::AugmentConfig;
-use super::features::BASE_STATE_DIM;
+use super::features::state_width_error;
 use super::sampler::{PlayData, STATE_DIM, SamplerConfig};
 use super::store::{Dataset, read_episode_with};
 use crate::nn::config::{NnConfig, ObsMode};
@@ -41,11 +41,8 @@ pub fn open_play_data(data_dir: &Path, nn: &NnConfig, nn_name: &str) -> Result<(
             nn.image_size
         );
     }
-    if nn.obs == ObsMode::State && nn.state_dim != BASE_STATE_DIM && nn.state_dim != STATE_DIM {
-        bail!(
-            "state_dim = {} ({nn_name}): state mode reads {BASE_STATE_DIM} features (without the blocks' positions relative to the TCP) or {STATE_DIM} (with them)",
-            nn.state_dim
-        );
+    if let Some(e) = (nn.obs == ObsMode::State).then(|| state_width_error(nn.state_dim)).flatten() {
+        bail!("{e} ({nn_name})");
     }
     // State-observation networks read no pixels: their training data skips the images.
     let data = play_data_with(data_dir, &ds, false, nn.obs == ObsMode::Rgb)?;

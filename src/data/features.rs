@@ -19,6 +19,16 @@ pub const BASE_STATE_DIM: usize = ROBOT_FEATURES + SCENE_FEATURES;
 pub const RELATIVE_FEATURES: usize = 9;
 /// The whole state vector of the state variant (60).
 pub const STATE_DIM: usize = BASE_STATE_DIM + RELATIVE_FEATURES;
+/// Why a network of `state_dim` features cannot read these states (`None` when it can: the leading
+/// `BASE_STATE_DIM`, or all `STATE_DIM`).
+pub fn state_width_error(state_dim: usize) -> Option<String> {
+    (state_dim != BASE_STATE_DIM && state_dim != STATE_DIM).then(|| {
+        format!(
+            "state_dim = {state_dim}: state mode reads {BASE_STATE_DIM} features (without the blocks' positions relative to the TCP) or {STATE_DIM} (with them)"
+        )
+    })
+}
+
 /// Where the last gripper command (robot_obs[14]) sits among the features.
 pub const GRIPPER_COMMAND: usize = ROBOT_FEATURES - 1;
 
@@ -71,6 +81,8 @@ mod tests {
             ((std::f64::consts::PI - 1e-3).sin() as f32, (std::f64::consts::PI - 1e-3).cos() as f32)
         );
         assert_eq!(STATE_DIM, 60);
+        assert!(state_width_error(51).is_none() && state_width_error(60).is_none());
+        assert!(state_width_error(39).is_some_and(|e| e.contains("state_dim = 39")));
     }
 
     #[test]
