@@ -240,6 +240,20 @@ pub enum MilestoneRule {
     Boundary,
 }
 
+/// What DTAMP + Replanning keeps of a fresh plan (`eval.replan_rows`).
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum ReplanRows {
+    /// As many milestones as were left, evenly spaced along the fresh plan (the milestone budget).
+    #[default]
+    Budget,
+    /// Ours: the fresh plan's rows as planned — a goal-padded planner paces its own plans (one
+    /// skill per row, then the goal held), and spacing them out would ask the actor to cover
+    /// several skills' distance in one.
+    Planned,
+}
+
 /// Which reverse process plans the milestones at evaluation.
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -307,6 +321,10 @@ pub struct EvalConfig {
     /// (every `SNAP_STRIDE`-th), so the actor only ever aims at states the play data reached.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub snap_milestones: bool,
+    /// What DTAMP + Replanning keeps of each fresh plan: "budget" (as many milestones as were left,
+    /// evenly spaced) or "planned" (ours: the plan's rows as planned).
+    #[serde(default)]
+    pub replan_rows: ReplanRows,
 }
 
 impl EvalConfig {

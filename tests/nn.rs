@@ -3,7 +3,9 @@
 use burn::module::Module;
 use burn::prelude::*;
 use dtamp::data::features::ROBOT_FEATURES as ROBOT_OBS_DIM;
-use dtamp::nn::config::{NnConfig, ObsMode, PlanCondition, PlannerConfig, Prediction, SamplerKind, UnetConfig};
+use dtamp::nn::config::{
+    NnConfig, ObsMode, PlanCondition, PlanSpace, PlannerConfig, Prediction, SamplerKind, UnetConfig,
+};
 use dtamp::nn::device::DeviceSpec;
 use dtamp::nn::diffusion::planner::Planner;
 use dtamp::nn::diffusion::unet::TemporalUnet;
@@ -868,4 +870,40 @@ fn unet_output_has_the_input_shape() {
     let x = gaussian_like([3, cfg.diffusion.horizon, 5], &device, &mut rng(23));
     let y = unet.forward(x, Tensor::full([3], 7.0, &device), None);
     assert_eq!(y.dims(), [3, cfg.diffusion.horizon, 5]);
+}
+
+#[test]
+fn a_state_space_planner_plans_normalised_states_and_hands_back_their_codes() {
+    let mut cfg = NnConfig::tiny();
+    cfg.obs = ObsMode::State;
+    cfg.diffusion.space = PlanSpace::State;
+    cfg.diffusion.condition = PlanCondition::Residual;
+    cfg.validate().unwrap();
+    assert_eq!(cfg.plan_dim(), cfg.state_dim);
+    let device = cpu();
+    let d = Dtamp::new(&cfg, &device);
+    let (s, h) = (cfg.state_dim, cfg.diffusion.horizon);
+    let x0 = gaussian_like([2, s], &device, &mut rng(21)).clamp(-1.0, 1.0);
+    let xg = gaussian_like([2, s], &device, &mut rng(22)).clamp(-1.0, 1.0);
+    // The planner's rows are states: its raw sample starts and ends at the given states.
+    let raw = d.planner.sample(x0.clone(), xg.clone(), &cfg.planner, &mut Noise::Shared(&mut rng(23))).unwrap();
+    assert_eq!(raw.dims(), [2, h, s]);
+    let plan = d.plan(x0, xg.clone(), &cfg.planner, &mut Noise::Shared(&mut rng(23))).unwrap();
+    assert_eq!(plan.dims(), [2, h - 1, cfg.goal_dim], "the agent gets milestone codes");
+    // Each milestone is the code of the planned state; the last is g(s_goal) itself.
+    let codes = d.encode(&Obs::State(raw.narrow(1, 1, h - 1)));
+    let gap = max_change(&to_vec(plan.clone()), &to_vec(codes));
+    assert!(gap < 1e-5, "milestones are not the planned states' codes: {gap}");
+    let goal = to_vec(d.encode(&Obs::State(xg.unsqueeze_dim(1))));
+    let last = to_vec(plan.narrow(1, h - 2, 1));
+    assert!(max_change(&goal, &last) < 1e-5, "the last milestone is not g_goal");
+    // The joint stage trains the planner on the batch's states.
+    let mut trainer = dtamp_trainer(Dtamp::new(&cfg, &train_device()));
+    let batch = dtamp_batch(&cfg, &train_device(), &mut rng(24));
+    assert!(trainer.step(&batch, &mut rng(25)).unwrap().get("diffusion").unwrap().is_finite());
+    // Images have no state to plan in.
+    let mut rgb = NnConfig::tiny();
+    rgb.diffusion.space = PlanSpace::State;
+    let err = rgb.validate().unwrap_err().to_string();
+    assert!(err.contains("diffusion.space"), "{err}");
 }

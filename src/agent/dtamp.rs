@@ -7,13 +7,13 @@
 //!
 //! (Design notes: docs/design.md, "Module notes", `agent/dtamp.rs`.)
 
-use super::milestones::{MilestoneTracker, TrackerParams, subsample};
+use super::milestones::{MilestoneTracker, TrackerParams};
 use super::{
     Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, SlotRngs, actions_from, decode_step,
     observation_tensor, rows, to_vec,
 };
 use crate::data::normalize::MinMaxNormalizer;
-use crate::nn::config::{NnConfig, ObsMode, PlannerConfig};
+use crate::nn::config::{NnConfig, ObsMode, PlanSpace, PlannerConfig};
 use crate::nn::dtamp::Dtamp;
 use crate::nn::models::lmp::{SkillAction, SkillDecoder};
 use crate::nn::models::perception::Obs;
@@ -59,6 +59,8 @@ struct Slot {
     goal: Observation,
     /// g_goal, kept for re-planning.
     g_goal: Vec<f32>,
+    /// The goal in the planner's space (g_goal, or the normalised goal state), kept for re-planning.
+    p_goal: Vec<f32>,
     tracker: Option<MilestoneTracker>,
     /// The current skill z.
     z: Vec<f32>,
@@ -156,15 +158,25 @@ impl DtampAgent {
         to_vec(self.policy.dtamp.encode(&t).squeeze_dim::<2>(1)).map(|v| rows(&v, obs.len()))
     }
 
-    /// Plans (B, H−1) milestones between each (g_0, g_goal) pair of `slots`.
-    fn plan(&mut self, slots: &[usize], g0: &[Vec<f32>], goal: &[Vec<f32>]) -> Result<Vec<Vec<Vec<f32>>>> {
-        let (b, d) = (g0.len(), g0[0].len());
+    /// The planner's start or goal rows for observations whose codes are `codes`: the codes
+    /// themselves, or with `diffusion.space = "state"` the normalised states.
+    fn plan_rows(&self, obs: &[&Observation], codes: &[Vec<f32>]) -> Result<Vec<Vec<f32>>> {
+        match (self.policy.nn.diffusion.space, self.obs_tensor(obs)) {
+            (PlanSpace::State, Obs::State(x)) => to_vec(x.squeeze_dim::<2>(1)).map(|v| rows(&v, obs.len())),
+            _ => Ok(codes.to_vec()),
+        }
+    }
+
+    /// Plans (B, H−1) milestones between each planning-space (start, goal) pair of `slots`
+    /// ([`DtampAgent::plan_rows`]).
+    fn plan(&mut self, slots: &[usize], x0: &[Vec<f32>], goal: &[Vec<f32>]) -> Result<Vec<Vec<Vec<f32>>>> {
+        let (b, c) = (x0.len(), x0[0].len());
         let dev = &self.policy.device;
-        let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, d]), dev);
+        let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, c]), dev);
         let (dtamp, planner) = (&self.policy.dtamp, &self.planner);
-        let plan = self.rngs.noise(slots, |noise| dtamp.plan(t(g0), t(goal), planner, noise))?;
+        let plan = self.rngs.noise(slots, |noise| dtamp.plan(t(x0), t(goal), planner, noise))?;
         let plan = self.snapped(plan);
-        let [_, h, _] = plan.dims();
+        let [_, h, d] = plan.dims();
         let v = plan.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading the plan: {e:?}"))?;
         Ok(v.chunks(h * d).map(|p| rows(p, h)).collect())
     }
@@ -194,11 +206,17 @@ impl DtampAgent {
                 (x.start.clone(), x.goal.clone())
             })
             .unzip();
-        let g0 = self.encode(&starts.iter().collect::<Vec<_>>())?;
-        let gg = self.encode(&goals.iter().collect::<Vec<_>>())?;
+        let (start_refs, goal_refs): (Vec<&Observation>, Vec<&Observation>) =
+            (starts.iter().collect(), goals.iter().collect());
+        let g0 = self.encode(&start_refs)?;
+        let gg = self.encode(&goal_refs)?;
+        let pg = self.plan_rows(&goal_refs, &gg)?;
         let plans = match self.mode {
             PlanMode::None => gg.iter().map(|g| vec![g.clone()]).collect(),
-            PlanMode::Once | PlanMode::Replan | PlanMode::Receding => self.plan(&pending, &g0, &gg)?,
+            PlanMode::Once | PlanMode::Replan | PlanMode::Receding => {
+                let p0 = self.plan_rows(&start_refs, &g0)?;
+                self.plan(&pending, &p0, &pg)?
+            }
             PlanMode::Straight => self.straight(&g0, &gg)?,
             PlanMode::Recorded => {
                 let frames: Vec<&Observation> =
@@ -217,8 +235,9 @@ impl DtampAgent {
             }
         };
         let share = t0.elapsed().as_secs_f64() / pending.len() as f64;
-        for ((&s, plan), g_goal) in pending.iter().zip(plans).zip(gg) {
+        for (((&s, plan), g_goal), p_goal) in pending.iter().zip(plans).zip(gg).zip(pg) {
             let x = self.slots[s].as_mut().expect("active slot");
+            x.p_goal = p_goal;
             x.trace.plan = plan.clone();
             x.trace.plan_s += share;
             x.trace.plans += (self.mode != PlanMode::None) as usize;
@@ -267,6 +286,7 @@ impl Agent for DtampAgent {
             recorded,
             goal: goal.clone(),
             g_goal: Vec::new(),
+            p_goal: Vec::new(),
             tracker: None,
             z: Vec::new(),
             hidden: None,
@@ -302,10 +322,11 @@ impl Agent for DtampAgent {
         if !reached.is_empty() {
             let t0 = Instant::now();
             let g0: Vec<Vec<f32>> = reached.iter().map(|(_, g)| g.clone()).collect();
-            let gg: Vec<Vec<f32>> =
-                reached.iter().map(|&(i, _)| self.slots[slots[i]].as_ref().expect("slot").g_goal.clone()).collect();
+            let p0 = self.plan_rows(&reached.iter().map(|&(i, _)| obs[i]).collect::<Vec<_>>(), &g0)?;
+            let pg: Vec<Vec<f32>> =
+                reached.iter().map(|&(i, _)| self.slots[slots[i]].as_ref().expect("slot").p_goal.clone()).collect();
             let planned: Vec<usize> = reached.iter().map(|&(i, _)| slots[i]).collect();
-            let plans = self.plan(&planned, &g0, &gg)?;
+            let plans = self.plan(&planned, &p0, &pg)?;
             let share = t0.elapsed().as_secs_f64() / reached.len() as f64;
             for ((i, _), plan) in reached.iter().zip(plans) {
                 let receding = self.mode == PlanMode::Receding;
@@ -313,8 +334,7 @@ impl Agent for DtampAgent {
                 if receding {
                     t.restart(plan);
                 } else {
-                    let n = t.replan_len();
-                    t.replan(subsample(&plan, n));
+                    t.replan(plan);
                 }
                 let x = self.slots[slots[*i]].as_mut().expect("slot");
                 x.trace.plan_s += share;

@@ -10,7 +10,7 @@
 //! [`wants_encoding`](MilestoneTracker::wants_encoding) says so (the reach test), then
 //! [`advance`](MilestoneTracker::advance), which returns the target when the skill must be refreshed.
 
-use crate::config::MilestoneRule;
+use crate::config::{MilestoneRule, ReplanRows};
 
 /// Why the target milestone changed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -51,6 +51,8 @@ pub struct TrackerParams {
     pub tau_lim: usize,
     /// Steps one skill is executed before the actor is asked again.
     pub skill_duration: usize,
+    /// What a re-plan keeps of its fresh plan.
+    pub replan_rows: ReplanRows,
 }
 
 impl TrackerParams {
@@ -61,6 +63,7 @@ impl TrackerParams {
             delta: e.delta as f32,
             tau_lim: e.tau_lim,
             skill_duration: e.skill_duration,
+            replan_rows: e.replan_rows,
         }
     }
 }
@@ -203,9 +206,15 @@ impl MilestoneTracker {
         Some((0..last).rev().find(|&j| sq_dist(g, &self.list[j]) < self.p.delta))
     }
 
-    /// Replaces the milestones after the reached one (DTAMP + Replanning); `rest` ends at g_goal.
-    pub fn replan(&mut self, rest: Vec<Vec<f32>>) {
-        assert!(!rest.is_empty());
+    /// Replaces the milestones after the reached one by a fresh plan from there (DTAMP +
+    /// Replanning; `plan` ends at g_goal): all its rows, or as many as were left
+    /// (`TrackerParams::replan_rows`).
+    pub fn replan(&mut self, plan: Vec<Vec<f32>>) {
+        assert!(!plan.is_empty());
+        let rest = match self.p.replan_rows {
+            ReplanRows::Budget => subsample(&plan, self.replan_len()),
+            ReplanRows::Planned => plan,
+        };
         match self.p.rule {
             // The reached milestone is the head: move past it onto the fresh plan.
             MilestoneRule::Code => {
@@ -237,8 +246,8 @@ impl MilestoneTracker {
         self.step
     }
 
-    /// How many milestones a re-plan after the reach just observed must produce.
-    pub fn replan_len(&self) -> usize {
+    /// How many milestones a re-plan after the reach just observed keeps under the budget.
+    fn replan_len(&self) -> usize {
         match self.p.rule {
             MilestoneRule::Code => (self.list.len() - 1).max(1),
             MilestoneRule::Paper | MilestoneRule::Boundary => self.list.len(),
@@ -290,7 +299,7 @@ mod tests {
     use super::*;
 
     fn params(rule: MilestoneRule) -> TrackerParams {
-        TrackerParams { rule, delta: 0.1, tau_lim: 32, skill_duration: 16 }
+        TrackerParams { rule, delta: 0.1, tau_lim: 32, skill_duration: 16, replan_rows: ReplanRows::Budget }
     }
 
     fn plan(n: usize) -> Vec<Vec<f32>> {
@@ -409,6 +418,20 @@ mod tests {
         }
         assert_eq!(t.step(), 96);
         assert!(t.switches.is_empty(), "no milestone timed out: {:?}", t.switches);
+    }
+
+    #[test]
+    fn a_replan_keeps_the_budget_or_the_planned_rows() {
+        let fresh = plan(15);
+        for (rows, want) in [(ReplanRows::Budget, vec![4, 9, 14]), (ReplanRows::Planned, (0..15).collect())] {
+            let mut t =
+                MilestoneTracker::new(plan(4), TrackerParams { replan_rows: rows, ..params(MilestoneRule::Boundary) });
+            // Milestone 0 is reached at the first refresh: three are left (the goal included).
+            assert!(t.observe(Some(&[0.0, 0.0])));
+            t.replan(fresh.clone());
+            let got: Vec<usize> = t.remaining().iter().map(|r| r[0] as usize).collect();
+            assert_eq!(got, want, "{rows:?}");
+        }
     }
 
     #[test]

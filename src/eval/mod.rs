@@ -13,6 +13,7 @@ pub mod skill_probe;
 
 use crate::config::{
     AgentKind, Config, EvalConfig, EvalSampler, Method, MilestoneRule, PairOrder, Protocol, REFERENCE_ROLLOUTS,
+    ReplanRows,
 };
 use crate::data::store::{Dataset, Pair};
 use crate::nn::config::{PlannerConfig, SamplerKind};
@@ -136,6 +137,9 @@ pub struct PlannerOverrides {
     /// eval.snap_milestones).
     #[arg(long, value_parser = on_off)]
     pub snap_milestones: Option<bool>,
+    /// DTAMP + Replanning: what a fresh plan keeps, "budget" or "planned" (default: eval.replan_rows).
+    #[arg(long, value_enum)]
+    pub replan_rows: Option<ReplanRows>,
 }
 
 /// `on` / `off` for a boolean flag.
@@ -192,6 +196,9 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     }
     if let Some(s) = p.snap_milestones {
         e.snap_milestones = s;
+    }
+    if let Some(r) = p.replan_rows {
+        e.replan_rows = r;
     }
     if let Some(n) = o.rollouts {
         e.rollouts = Some(n);
@@ -370,6 +377,12 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
     }
     if e.snap_milestones != run.snap_milestones {
         v.push(if e.snap_milestones { "snapped to the data" } else { "not snapped" }.into());
+    }
+    if e.replan_rows != run.replan_rows {
+        v.push(format!(
+            "re-plans keep the {} rows",
+            if e.replan_rows == ReplanRows::Planned { "planned" } else { "budgeted" }
+        ));
     }
     v.extend(skill_action_variant(e, run));
     v

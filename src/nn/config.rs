@@ -193,6 +193,23 @@ pub struct DiffusionConfig {
     /// many of its rows a pair needs, and averaging over that guess blurs every row.
     #[serde(default)]
     pub length_condition: bool,
+    /// What the planner diffuses: "code" (the reference: milestone codes g = [g^a ; g^c]) or
+    /// "state" (ours, `obs = "state"` only: the min–max normalised states themselves, each planned
+    /// row then encoded by the frozen goal encoders into the milestone the actor aims at). In state
+    /// space what a skill changes (a block following the hand) is written in the same coordinates
+    /// for every pair; `latent_scale` applies to codes only (normalised states are at unit scale).
+    #[serde(default)]
+    pub space: PlanSpace,
+}
+
+/// `diffusion.space`.
+#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum PlanSpace {
+    #[default]
+    Code,
+    State,
 }
 
 /// `diffusion.condition`.
@@ -485,6 +502,22 @@ impl NnConfig {
         self.goal_dim / 2
     }
 
+    /// Width of a planner row: D (codes) or `state_dim` (`diffusion.space = "state"`).
+    pub fn plan_dim(&self) -> usize {
+        match self.diffusion.space {
+            PlanSpace::Code => self.goal_dim,
+            PlanSpace::State => self.state_dim,
+        }
+    }
+
+    /// The planner's input scale: `diffusion.latent_scale` on codes, 1 on normalised states.
+    pub fn plan_scale(&self) -> f64 {
+        match self.diffusion.space {
+            PlanSpace::Code => self.diffusion.latent_scale,
+            PlanSpace::State => 1.0,
+        }
+    }
+
     /// Size of a perception embedding: the CNN's `out_dim` (rgb) or the raw state size (state).
     pub fn embed_dim(&self) -> usize {
         match self.obs {
@@ -626,6 +659,9 @@ impl NnConfig {
         }
         if d.length_condition && p.guidance {
             return bad("diffusion.length_condition", true, "cannot be combined with planner.guidance (both use Δ)");
+        }
+        if d.space == PlanSpace::State && self.obs != ObsMode::State {
+            return bad("diffusion.space", "state", "needs obs = \"state\" (images have no state to plan in)");
         }
         Ok(())
     }

@@ -3,7 +3,7 @@
 //!
 //! (Design notes: docs/design.md, "Module notes", `nn/dtamp.rs`.)
 
-use crate::nn::config::{NegativeMode, NnConfig, ObsMode, PlannerConfig};
+use crate::nn::config::{NegativeMode, NnConfig, ObsMode, PlanSpace, PlannerConfig};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::grads::stop_gradient;
 use crate::nn::models::actor::Actor;
@@ -114,12 +114,18 @@ impl Dtamp {
         (Tensor::cat(vec![ga, gc], 2).squeeze_dim(1), z.squeeze_dim(1))
     }
 
-    /// Milestones g_1..g_{H−1} (B, H−1, D) from g_0 to g_goal (each (B, D)); the last row is g_goal.
-    /// Each half of the sample is L2-renormalised. Use a `valid()` model for speed.
-    pub fn plan(&self, g0: Tensor<2>, g_goal: Tensor<2>, opts: &PlannerConfig, noise: &mut Noise) -> Result<Tensor<3>> {
-        let x = self.planner.sample(g0, g_goal, opts, noise)?;
+    /// Milestones g_1..g_{H−1} (B, H−1, D) from the planning-space start to goal (each (B, C): the
+    /// codes g_0, g_goal, or with `diffusion.space = "state"` the normalised states); the last row is
+    /// g_goal. Each half of a planned code is L2-renormalised; a planned state is encoded by the goal
+    /// encoders. Use a `valid()` model for speed.
+    pub fn plan(&self, x0: Tensor<2>, x_goal: Tensor<2>, opts: &PlannerConfig, noise: &mut Noise) -> Result<Tensor<3>> {
+        let x = self.planner.sample(x0, x_goal, opts, noise)?;
         let [_, h, _] = x.dims();
-        Ok(normalize_halves(x.narrow(1, 1, h - 1), self.cfg.half_dim()))
+        let rows = x.narrow(1, 1, h - 1);
+        Ok(match self.cfg.diffusion.space {
+            PlanSpace::Code => normalize_halves(rows, self.cfg.half_dim()),
+            PlanSpace::State => self.encode(&Obs::State(rows)),
+        })
     }
 
     /// Decoded images (N, 3, S, S) of milestones (N, D); `None` in state mode.
@@ -178,7 +184,12 @@ impl Dtamp {
             Some(d) if self.planner.is_length_conditioned() => Some(d.ones_like()),
             d => d.clone(),
         };
-        let diffusion = self.planner.loss(Tensor::cat(vec![goal_ga, goal_gc], 2), cond, rng)?;
+        // In state space the planner learns the sequence's normalised states (no gradient to the encoders).
+        let rows = match (c.diffusion.space, &batch.obs) {
+            (PlanSpace::State, Obs::State(x)) => x.clone(),
+            _ => Tensor::cat(vec![goal_ga, goal_gc], 2),
+        };
+        let diffusion = self.planner.loss(rows, cond, rng)?;
         let g = Tensor::cat(vec![ga, gc], 2);
 
         let decoder = match (&self.decoder, &batch.obs) {

@@ -1,35 +1,42 @@
 //! The planner on frozen encoders: every frame of a play-data set encoded once into its milestone
-//! code g(s) = [g^a ; g^c], and one diffusion update of ε_θ on sequences of those codes. Used by the
-//! planner-only training stage (`train.planner_steps`) and by `dtamp probe-planner`.
+//! code g(s) = [g^a ; g^c] (or, with `diffusion.space = "state"`, taken as its normalised state), and
+//! one diffusion update of ε_θ on sequences of those rows. Used by the planner-only training stage
+//! (`train.planner_steps`) and by `dtamp probe-planner`.
 
 use crate::agent::to_vec;
 use crate::data::batch::obs_tensor;
 use crate::data::sampler::Sampler;
-use crate::nn::config::{DiffusionConfig, NnConfig};
+use crate::nn::config::{DiffusionConfig, NnConfig, PlanSpace};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::Dtamp;
+use crate::nn::models::perception::Obs;
 use crate::nn::trainer::Trainer;
 use anyhow::{Result, bail};
 use burn::prelude::*;
 use rand::Rng;
 
-/// Milestone codes of every frame of a play-data set (frames × D), encoded once.
+/// The planner's rows for every frame of a play-data set (frames × `NnConfig::plan_dim`), made once.
 pub struct Codes {
     g: Vec<f32>,
     dim: usize,
 }
 
 impl Codes {
-    /// Encodes frames `0 … frames − 1` of `sampler`'s data with `model`'s (frozen) goal encoders.
+    /// Encodes frames `0 … frames − 1` of `sampler`'s data with `model`'s (frozen) goal encoders
+    /// (state space: their normalised states as they are).
     pub fn encode(model: &Dtamp, nn: &NnConfig, sampler: &Sampler, frames: usize, device: &Device) -> Result<Codes> {
-        let dim = nn.goal_dim;
+        let dim = nn.plan_dim();
         let mut g = Vec::with_capacity(frames * dim);
         let mut chunk = Vec::with_capacity(256);
         for start in (0..frames).step_by(256) {
             chunk.clear();
             chunk.extend(start..(start + 256).min(frames));
             let obs = obs_tensor(sampler.frame_observations(&chunk), chunk.len(), 1, nn, device);
-            g.extend(to_vec(model.encode(&obs).squeeze_dim::<2>(1))?);
+            let rows = match (nn.diffusion.space, obs) {
+                (PlanSpace::State, Obs::State(x)) => x,
+                (_, obs) => model.encode(&obs),
+            };
+            g.extend(to_vec(rows.squeeze_dim::<2>(1))?);
         }
         Ok(Codes { g, dim })
     }

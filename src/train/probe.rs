@@ -326,6 +326,13 @@ pub fn probe_planner(o: &ProbeOpts) -> Result<ProbeReport> {
         bail!("--sequences must be ≥ 1");
     }
     let (nn, norm) = run_networks(&o.target.run, &cfg)?;
+    if nn.diffusion.space == crate::nn::config::PlanSpace::State {
+        bail!(
+            "{}: the probe measures plans against recorded milestone codes; this run plans in state space \
+             (diffusion.space = \"state\"), measure it with `evaluate` instead",
+            o.target.run.display()
+        );
+    }
     let lr = o.lr.unwrap_or(nn.dtamp.lr);
     if !(lr.is_finite() && lr > 0.0) {
         bail!("--lr {lr}: must be a positive number");

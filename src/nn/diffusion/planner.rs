@@ -89,13 +89,14 @@ impl Planner {
         self
     }
 
-    /// The planner over D-dimensional milestones described by `nn`.
+    /// The planner described by `nn`: over D-dimensional milestone codes, or over normalised states
+    /// (`diffusion.space`).
     pub fn from_config(nn: &NnConfig, device: &Device) -> Planner {
         let d = &nn.diffusion;
-        let p = Planner::conditioned(&nn.unet, nn.goal_dim, d.horizon, d.steps, d.cosine_s, d.condition, device)
-            .with_latent_scale(d.latent_scale)
+        let p = Planner::conditioned(&nn.unet, nn.plan_dim(), d.horizon, d.steps, d.cosine_s, d.condition, device)
+            .with_latent_scale(nn.plan_scale())
             .with_prediction(d.prediction);
-        if d.length_condition { p.with_length_head(nn.goal_dim, device) } else { p }
+        if d.length_condition { p.with_length_head(nn.plan_dim(), device) } else { p }
     }
 
     /// Whether ε_θ's Δ input is the plan's length k/(H−1) (`diffusion.length_condition`).
