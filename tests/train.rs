@@ -472,6 +472,54 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
 }
 
 #[test]
+fn a_state_space_planner_trains_and_evaluates_end_to_end() {
+    let _guard = training();
+    let (mut cfg, root) = tiny("state-space");
+    std::fs::create_dir_all(&root).unwrap();
+    let nn = dtamp::nn::config::TINY_TOML.replacen("obs = \"rgb\"", "obs = \"state\"", 1).replacen(
+        "[diffusion]",
+        "[diffusion]\nspace = \"state\"",
+        1,
+    );
+    let nn_path = root.join("state-space-nn.toml");
+    std::fs::write(&nn_path, nn).unwrap();
+    cfg.train.nn = nn_path.display().to_string();
+    cfg.train.run = "state-space".into();
+    let s = calvin_train(&cfg, &opts(&root, None, false)).unwrap();
+    let saved = std::fs::read_to_string(s.run_dir.join("nn.toml")).unwrap();
+    assert!(saved.contains("space = \"state\""), "the run records where its planner plans");
+    let (first, last) = s.planner_first_last.expect("the planner-only stage ran");
+    assert!(first.is_finite() && last.is_finite());
+    let r = evaluate_run(&s, 3);
+    assert!(!r.rollouts.is_empty() && r.rollouts.iter().all(|x| x.plans == 1), "every rollout planned once");
+    assert!(r.plans_per_rollout == 1.0 && r.plan_ms > 0.0);
+    // The planner probe compares plans with recorded codes: a state-space run is refused by name.
+    let err = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
+        target: dtamp::run::ProbeTarget { run: s.run_dir.clone(), dataset: None, out: None },
+        steps: 0,
+        lr: None,
+        batch: None,
+        fresh: false,
+        unet_dim: None,
+        latent_scale: None,
+        prediction: None,
+        condition: None,
+        dim_mults: None,
+        length_condition: false,
+        ema: None,
+        sequences: 4,
+        goal_padded: false,
+        seed: 0,
+        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
+        show_progress: false,
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("diffusion.space"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
 fn every_method_trains_and_evaluates_end_to_end() {
     use dtamp::config::Method;
     let _guard = training();

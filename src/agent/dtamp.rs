@@ -161,9 +161,10 @@ impl DtampAgent {
     /// The planner's start or goal rows for observations whose codes are `codes`: the codes
     /// themselves, or with `diffusion.space = "state"` the normalised states.
     fn plan_rows(&self, obs: &[&Observation], codes: &[Vec<f32>]) -> Result<Vec<Vec<f32>>> {
-        match (self.policy.nn.diffusion.space, self.obs_tensor(obs)) {
-            (PlanSpace::State, Obs::State(x)) => to_vec(x.squeeze_dim::<2>(1)).map(|v| rows(&v, obs.len())),
-            _ => Ok(codes.to_vec()),
+        match self.policy.nn.diffusion.space {
+            PlanSpace::Code => Ok(codes.to_vec()),
+            PlanSpace::State => to_vec(self.policy.dtamp.plan_rows(&self.obs_tensor(obs)).squeeze_dim::<2>(1))
+                .map(|v| rows(&v, obs.len())),
         }
     }
 

@@ -241,7 +241,7 @@ fn bench_config(
 
     let device = spec.device();
     let frames = random_obs(cfg, 2, 1, &device, &mut r);
-    let g = dtamp.encode(&frames).squeeze_dim::<2>(1);
+    let g = dtamp.plan_rows(&frames).squeeze_dim::<2>(1);
     let (g0, g1) = (g.clone().narrow(0, 0, 1), g.narrow(0, 1, 1));
     let n = cfg.diffusion.steps;
     let mut opts = cfg.planner.clone();

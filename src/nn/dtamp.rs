@@ -96,6 +96,15 @@ impl Dtamp {
         Tensor::cat(vec![ga, gc], 2)
     }
 
+    /// The planner's rows (B, T, C) for observations (B, T, …): their codes g, or with
+    /// `diffusion.space = "state"` the normalised states as they are.
+    pub fn plan_rows(&self, obs: &Obs) -> Tensor<3> {
+        match (self.cfg.diffusion.space, obs) {
+            (PlanSpace::State, Obs::State(x)) => x.clone(),
+            _ => self.encode(obs),
+        }
+    }
+
     /// The actor's output z = π(s, g^a) for frames (B, 1, …) and target milestones (B, D).
     pub fn act(&self, obs: &Obs, milestone: Tensor<2>) -> Tensor<2> {
         let d = self.cfg.half_dim();

@@ -6,10 +6,9 @@
 use crate::agent::to_vec;
 use crate::data::batch::obs_tensor;
 use crate::data::sampler::Sampler;
-use crate::nn::config::{DiffusionConfig, NnConfig, PlanSpace};
+use crate::nn::config::{DiffusionConfig, NnConfig};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::dtamp::Dtamp;
-use crate::nn::models::perception::Obs;
 use crate::nn::trainer::Trainer;
 use anyhow::{Result, bail};
 use burn::prelude::*;
@@ -32,11 +31,7 @@ impl Codes {
             chunk.clear();
             chunk.extend(start..(start + 256).min(frames));
             let obs = obs_tensor(sampler.frame_observations(&chunk), chunk.len(), 1, nn, device);
-            let rows = match (nn.diffusion.space, obs) {
-                (PlanSpace::State, Obs::State(x)) => x,
-                (_, obs) => model.encode(&obs),
-            };
-            g.extend(to_vec(rows.squeeze_dim::<2>(1))?);
+            g.extend(to_vec(model.plan_rows(&obs).squeeze_dim::<2>(1))?);
         }
         Ok(Codes { g, dim })
     }
