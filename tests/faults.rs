@@ -325,23 +325,13 @@ fn an_interrupted_evaluation_resumes_from_its_journal_to_the_uninterrupted_repor
     let probe_out = root.join("probe");
     held_lock(&probe_out, "probe-planner");
     let err = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
-        target: dtamp::run::ProbeTarget { run: run.clone(), dataset: None, out: Some(probe_out.clone()) },
         steps: 100_000,
-        lr: None,
-        batch: None,
-        fresh: false,
-        unet_dim: None,
-        latent_scale: None,
-        prediction: None,
-        condition: None,
-        dim_mults: None,
-        length_condition: false,
-        ema: None,
         sequences: 4,
-        goal_padded: false,
-        seed: 0,
-        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
-        show_progress: false,
+        ..dtamp::train::probe::ProbeOpts::new(dtamp::run::ProbeTarget {
+            run: run.clone(),
+            dataset: None,
+            out: Some(probe_out.clone()),
+        })
     })
     .unwrap_err();
     assert!(format!("{err:#}").contains("in use by process"), "{err:#}");

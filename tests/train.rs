@@ -434,23 +434,16 @@ fn the_state_variant_trains_and_evaluates_end_to_end() {
     // The planner probe measures the run's planner on validation sequences, then trains it further
     // on the frozen codes: its held-out diffusion loss falls.
     let probe = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
-        target: dtamp::run::ProbeTarget { run: s.run_dir.clone(), dataset: None, out: None },
         steps: 150,
         lr: Some(1e-3),
         batch: Some(8),
-        fresh: false,
-        unet_dim: None,
-        latent_scale: None,
-        prediction: None,
-        condition: None,
-        dim_mults: None,
-        length_condition: false,
         ema: Some(0.9),
         sequences: 8,
-        goal_padded: false,
-        seed: 0,
-        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
-        show_progress: false,
+        ..dtamp::train::probe::ProbeOpts::new(dtamp::run::ProbeTarget {
+            run: s.run_dir.clone(),
+            dataset: None,
+            out: None,
+        })
     })
     .unwrap();
     let after = probe.after.clone().unwrap();
@@ -495,23 +488,13 @@ fn a_state_space_planner_trains_and_evaluates_end_to_end() {
     assert!(r.plans_per_rollout == 1.0 && r.plan_ms > 0.0);
     // The planner probe compares plans with recorded codes: a state-space run is refused by name.
     let err = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
-        target: dtamp::run::ProbeTarget { run: s.run_dir.clone(), dataset: None, out: None },
         steps: 0,
-        lr: None,
-        batch: None,
-        fresh: false,
-        unet_dim: None,
-        latent_scale: None,
-        prediction: None,
-        condition: None,
-        dim_mults: None,
-        length_condition: false,
-        ema: None,
         sequences: 4,
-        goal_padded: false,
-        seed: 0,
-        device: dtamp::nn::device::DeviceSpec::Cpu.device(),
-        show_progress: false,
+        ..dtamp::train::probe::ProbeOpts::new(dtamp::run::ProbeTarget {
+            run: s.run_dir.clone(),
+            dataset: None,
+            out: None,
+        })
     })
     .unwrap_err()
     .to_string();

@@ -87,6 +87,32 @@ pub struct ProbeOpts {
     pub show_progress: bool,
 }
 
+impl ProbeOpts {
+    /// The command line's defaults for `target` (2 000 updates of the run's own U-Net, 64 held-out
+    /// sequences, seed 0, on the CPU).
+    pub fn new(target: ProbeTarget) -> ProbeOpts {
+        ProbeOpts {
+            target,
+            steps: 2000,
+            lr: None,
+            batch: None,
+            fresh: false,
+            unet_dim: None,
+            latent_scale: None,
+            prediction: None,
+            condition: None,
+            dim_mults: None,
+            length_condition: false,
+            ema: None,
+            sequences: 64,
+            goal_padded: false,
+            seed: 0,
+            device: crate::nn::device::DeviceSpec::Cpu.device(),
+            show_progress: false,
+        }
+    }
+}
+
 /// Plan quality on the held-out sequences.
 #[derive(Debug, Clone, Serialize)]
 pub struct PlanStats {
