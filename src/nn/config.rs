@@ -203,9 +203,8 @@ pub struct DiffusionConfig {
 }
 
 /// `diffusion.space`.
-#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
-#[value(rename_all = "snake_case")]
 pub enum PlanSpace {
     #[default]
     Code,
