@@ -254,6 +254,19 @@ pub enum ReplanRows {
     Planned,
 }
 
+/// When DTAMP + Replanning re-plans (`eval.replan_on`).
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum ReplanOn {
+    /// Whenever a milestone is reached (the paper's DTAMP + Replanning).
+    #[default]
+    Reached,
+    /// Ours: only when the target milestone times out (τ_lim) — a plan the actor keeps up with
+    /// is kept, one it fell off is made again from where the arm is.
+    Timeout,
+}
+
 /// Which reverse process plans the milestones at evaluation.
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -325,6 +338,17 @@ pub struct EvalConfig {
     /// evenly spaced) or "planned" (ours: the plan's rows as planned).
     #[serde(default)]
     pub replan_rows: ReplanRows,
+    /// When DTAMP + Replanning re-plans: "reached" (a milestone reached, the paper) or "timeout"
+    /// (ours: the target dropped after τ_lim; boundary and paper milestone rules).
+    #[serde(default)]
+    pub replan_on: ReplanOn,
+    /// Plans sampled per pair, the one whose weakest interval the critic finds most reachable kept
+    /// (ours; absent: the networks' `planner.candidates`, 1 = the reference).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan_candidates: Option<usize>,
+    /// How those candidates are ranked, "critic" or "support" (absent: `planner.candidate_score`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan_score: Option<crate::nn::config::CandidateScore>,
 }
 
 impl EvalConfig {
@@ -346,6 +370,12 @@ impl EvalConfig {
         }
         if let Some(d) = self.delta_target {
             p.delta_target = d;
+        }
+        if let Some(n) = self.plan_candidates {
+            p.candidates = n;
+        }
+        if let Some(score) = self.plan_score {
+            p.candidate_score = score;
         }
         p
     }
@@ -403,6 +433,10 @@ pub struct TrainConfig {
     /// Adam learning rate of the planner-only updates.
     #[serde(default = "planner_lr")]
     pub planner_lr: f64,
+    /// How the planner-only stage's learning rate moves over its updates: "constant" (default) or
+    /// "cosine" (ours: from `planner_lr` down to 0 at `planner_steps`, half a cosine period).
+    #[serde(default)]
+    pub planner_lr_schedule: LrSchedule,
     /// Updates between checkpoints (a crash loses at most this many).
     pub checkpoint_every: usize,
     /// Updates between log lines / metrics records.
@@ -445,6 +479,30 @@ fn planner_batch() -> usize {
 
 fn planner_lr() -> f64 {
     1e-3
+}
+
+/// A learning rate over a stage's updates (`train.planner_lr_schedule`).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The base rate at every update.
+    #[default]
+    Constant,
+    /// `base · (1 + cos(π · step / steps)) / 2`: the base rate at the first update, 0 after the last.
+    Cosine,
+}
+
+impl LrSchedule {
+    /// The rate of update `step` (0-based) of `steps`.
+    pub fn at(self, base: f64, step: usize, steps: usize) -> f64 {
+        match self {
+            LrSchedule::Constant => base,
+            LrSchedule::Cosine => {
+                let t = step as f64 / steps.max(1) as f64;
+                base * 0.5 * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+            }
+        }
+    }
 }
 
 /// Play-data collection (`[collect]`).
@@ -627,6 +685,9 @@ impl Config {
             }
         }
         let e = &self.eval;
+        if let Some(n) = e.plan_candidates.filter(|n| !(1..=64).contains(n)) {
+            return bad("eval.plan_candidates", n.to_string(), "must be in 1..=64");
+        }
         if e.rollouts == Some(0) {
             return bad("eval.rollouts", "0".into(), "must be ≥ 1 (leave it out for every pair)");
         }
@@ -719,6 +780,20 @@ mod tests {
         );
         let err = Config::from_toml_str(&text, "w.toml").unwrap_err().to_string();
         assert!(err.contains("eval.workers") && err.contains("5000") && err.contains("1..=64"), "{err}");
+    }
+
+    #[test]
+    fn a_cosine_learning_rate_falls_from_the_base_to_zero_over_the_stage() {
+        let (base, steps) = (1e-3, 100);
+        assert_eq!(LrSchedule::Constant.at(base, 73, steps), base);
+        let c = |step| LrSchedule::Cosine.at(base, step, steps);
+        assert!((c(0) - base).abs() < 1e-12 && (c(50) - base / 2.0).abs() < 1e-12 && c(100).abs() < 1e-12);
+        assert!((1..=100).all(|k| c(k) < c(k - 1)), "falls at every update");
+        let text = DEFAULT_TOML.replace("planner_lr_schedule = \"constant\"", "planner_lr_schedule = \"cosine\"");
+        assert_eq!(Config::from_toml_str(&text, "c.toml").unwrap().train.planner_lr_schedule, LrSchedule::Cosine);
+        let text = DEFAULT_TOML.replace("planner_lr_schedule = \"constant\"", "planner_lr_schedule = \"linear\"");
+        let err = Config::from_toml_str(&text, "c.toml").unwrap_err().to_string();
+        assert!(err.contains("planner_lr_schedule"), "{err}");
     }
 
     #[test]

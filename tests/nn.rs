@@ -4,12 +4,12 @@ use burn::module::Module;
 use burn::prelude::*;
 use dtamp::data::features::ROBOT_FEATURES as ROBOT_OBS_DIM;
 use dtamp::nn::config::{
-    NnConfig, ObsMode, PlanCondition, PlanSpace, PlannerConfig, Prediction, SamplerKind, UnetConfig,
+    CandidateScore, NnConfig, ObsMode, PlanCondition, PlanSpace, PlannerConfig, Prediction, SamplerKind, UnetConfig,
 };
 use dtamp::nn::device::DeviceSpec;
 use dtamp::nn::diffusion::planner::Planner;
 use dtamp::nn::diffusion::unet::TemporalUnet;
-use dtamp::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer, negatives};
+use dtamp::nn::dtamp::{Dtamp, DtampBatch, dtamp_trainer, negatives, plan_support};
 use dtamp::nn::grads::grad_sq_norm;
 use dtamp::nn::models::dml::Dml;
 use dtamp::nn::models::lmp::{Lmp, LmpBatch, lmp_trainer};
@@ -431,6 +431,8 @@ fn path_sampler(sampler: SamplerKind) -> PlannerConfig {
         guidance: false,
         guidance_beta: 0.5,
         delta_target: 0.5,
+        candidates: 1,
+        candidate_score: CandidateScore::Critic,
     }
 }
 
@@ -906,4 +908,81 @@ fn a_state_space_planner_plans_normalised_states_and_hands_back_their_codes() {
     rgb.diffusion.space = PlanSpace::State;
     let err = rgb.validate().unwrap_err().to_string();
     assert!(err.contains("diffusion.space"), "{err}");
+}
+
+#[test]
+fn best_of_n_plans_keeps_each_pairs_most_reachable_candidate() {
+    let mut cfg = NnConfig::tiny();
+    cfg.obs = ObsMode::State;
+    cfg.diffusion.space = PlanSpace::State;
+    cfg.diffusion.condition = PlanCondition::Residual;
+    cfg.validate().unwrap();
+    let device = cpu();
+    let d = Dtamp::new(&cfg, &device);
+    let (b, s, h) = (3, cfg.state_dim, cfg.diffusion.horizon);
+    let x0 = gaussian_like([b, s], &device, &mut rng(31)).clamp(-1.0, 1.0);
+    let xg = gaussian_like([b, s], &device, &mut rng(32)).clamp(-1.0, 1.0);
+    // The candidates a best-of-4 plan draws, one after another from the same noise.
+    let mut noise_rng = rng(33);
+    let candidates: Vec<Tensor<3>> = (0..4)
+        .map(|_| d.planner.sample(x0.clone(), xg.clone(), &cfg.planner, &mut Noise::Shared(&mut noise_rng)).unwrap())
+        .collect();
+    let scores: Vec<Vec<f32>> = candidates.iter().map(|c| to_vec(d.plan_feasibility(c.clone()))).collect();
+    let opts = PlannerConfig { candidates: 4, ..cfg.planner.clone() };
+    let plan = d.plan(x0.clone(), xg.clone(), &opts, &mut Noise::Shared(&mut rng(33))).unwrap();
+    assert_eq!(plan.dims(), [b, h - 1, cfg.goal_dim]);
+    for i in 0..b {
+        let best = (0..4).max_by(|&j, &k| scores[j][i].total_cmp(&scores[k][i])).unwrap();
+        let want = to_vec(d.encode(&Obs::State(candidates[best].clone().narrow(0, i, 1).narrow(1, 1, h - 1))));
+        let got = to_vec(plan.clone().narrow(0, i, 1));
+        assert!(max_change(&want, &got) < 1e-5, "pair {i}: not its best candidate {best} (scores {scores:?})");
+    }
+    // A code-space planner has no states for the critic to score: refused with the key named.
+    let mut code = cfg.clone();
+    code.diffusion.space = PlanSpace::Code;
+    code.planner.candidates = 2;
+    let err = code.validate().unwrap_err().to_string();
+    assert!(err.contains("planner.candidates"), "{err}");
+    let dc = Dtamp::new(&NnConfig { diffusion: code.diffusion.clone(), ..cfg.clone() }, &device);
+    let g0 = gaussian_like([b, cfg.goal_dim], &device, &mut rng(34));
+    let err = dc.plan(g0.clone(), g0, &opts, &mut Noise::Shared(&mut rng(35))).unwrap_err().to_string();
+    assert!(err.contains("planner.candidates"), "{err}");
+    // The candidates differ, so the choice is a real one.
+    assert!(scores.iter().any(|c| c != &scores[0]), "every candidate scored alike: {scores:?}");
+}
+
+#[test]
+fn a_plans_support_is_its_least_supported_rows_distance_to_the_data() {
+    let device = cpu();
+    let t3 = |v: Vec<f32>, b, h| Tensor::<3>::from_data(TensorData::new(v, [b, h, 2]), &device);
+    let bank = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0, 1.0, 1.0], [2, 2]), &device);
+    // Pair 0: every row after the start on a bank state; pair 1: its second row 0.5 off (0, 0)
+    // in y and its third 2 off (1, 1) in x. The start row (9, 9) is not scored.
+    let plans = t3(vec![9.0, 9.0, 0.0, 0.0, 1.0, 1.0, 9.0, 9.0, 0.0, 0.5, 3.0, 1.0], 2, 3);
+    let s = to_vec(plan_support(plans, &bank));
+    assert!((s[0] - 0.0).abs() < 1e-5 && (s[1] + 4.0).abs() < 1e-5, "support {s:?}");
+    // Best of 3 by support keeps, for every pair, the candidate whose worst row lies nearest the data.
+    let mut cfg = NnConfig::tiny();
+    cfg.obs = ObsMode::State;
+    cfg.diffusion.space = PlanSpace::State;
+    cfg.diffusion.condition = PlanCondition::Residual;
+    let d = Dtamp::new(&cfg, &device);
+    let (b, c, h) = (2, cfg.state_dim, cfg.diffusion.horizon);
+    let x0 = gaussian_like([b, c], &device, &mut rng(41)).clamp(-1.0, 1.0);
+    let bank = gaussian_like([64, c], &device, &mut rng(42)).clamp(-1.0, 1.0);
+    let mut noise_rng = rng(43);
+    let candidates: Vec<Tensor<3>> = (0..3)
+        .map(|_| d.planner.sample(x0.clone(), x0.clone(), &cfg.planner, &mut Noise::Shared(&mut noise_rng)).unwrap())
+        .collect();
+    let scores: Vec<Vec<f32>> = candidates.iter().map(|p| to_vec(plan_support(p.clone(), &bank))).collect();
+    let opts = PlannerConfig { candidates: 3, candidate_score: CandidateScore::Support, ..cfg.planner.clone() };
+    let plan = d.plan_among(x0.clone(), x0.clone(), &opts, &mut Noise::Shared(&mut rng(43)), Some(&bank)).unwrap();
+    for i in 0..b {
+        let best = (0..3).max_by(|&j, &k| scores[j][i].total_cmp(&scores[k][i])).unwrap();
+        let want = to_vec(d.encode(&Obs::State(candidates[best].clone().narrow(0, i, 1).narrow(1, 1, h - 1))));
+        assert!(max_change(&want, &to_vec(plan.clone().narrow(0, i, 1))) < 1e-5, "pair {i}: not candidate {best}");
+    }
+    // Without the training states there is nothing to score against.
+    let err = d.plan(x0.clone(), x0, &opts, &mut Noise::Shared(&mut rng(44))).unwrap_err().to_string();
+    assert!(err.contains("candidate_score"), "{err}");
 }

@@ -12,6 +12,7 @@ use super::{
     Agent, AgentTrace, DecoderInput, Episode, Observation, SkillState, SlotRngs, actions_from, decode_step,
     observation_tensor, rows, to_vec,
 };
+use crate::config::ReplanOn;
 use crate::data::normalize::MinMaxNormalizer;
 use crate::nn::config::{NnConfig, ObsMode, PlanSpace, PlannerConfig};
 use crate::nn::dtamp::Dtamp;
@@ -76,6 +77,8 @@ pub struct DtampAgent {
     mode: PlanMode,
     /// How the skill decoder's output becomes the action (`eval.skill_action`).
     action: SkillAction,
+    /// When DTAMP + Replanning re-plans (`eval.replan_on`).
+    replan_on: ReplanOn,
     slots: Vec<Option<Slot>>,
     /// Each rollout's planner noise and skill-action draws.
     rngs: SlotRngs,
@@ -84,6 +87,9 @@ pub struct DtampAgent {
     recorded: Vec<Vec<Observation>>,
     /// `eval.snap_milestones`: the codes (N, D) of training frames that planned milestones snap to.
     bank: Option<Tensor<2>>,
+    /// `planner.candidate_score = "support"`: the training frames' planning rows (N, C) that
+    /// candidate plans are scored against.
+    support: Option<Tensor<2>>,
 }
 
 impl DtampAgent {
@@ -107,12 +113,20 @@ impl DtampAgent {
             params,
             mode,
             action,
+            replan_on: ReplanOn::Reached,
             slots: Vec::new(),
             rngs: SlotRngs::new(seed, 0xD7A3),
             name: name.to_string(),
             recorded: Vec::new(),
             bank: None,
+            support: None,
         }
+    }
+
+    /// DTAMP + Replanning re-plans on `on` (default: whenever a milestone is reached).
+    pub fn with_replan_on(mut self, on: ReplanOn) -> Self {
+        self.replan_on = on;
+        self
     }
 
     /// Snaps every planned milestone but the goal to the nearest of these training frames' codes.
@@ -123,6 +137,19 @@ impl DtampAgent {
         }
         let d = self.policy.nn.goal_dim;
         self.bank = Some(Tensor::from_data(TensorData::new(codes, [frames.len(), d]), &self.policy.device));
+        Ok(self)
+    }
+
+    /// Candidate plans are scored against these training frames' planning rows
+    /// (`planner.candidate_score = "support"`).
+    pub fn with_support(mut self, frames: &[Observation]) -> Result<Self> {
+        let mut rows = Vec::with_capacity(frames.len());
+        for chunk in frames.chunks(1024) {
+            let obs: Vec<&Observation> = chunk.iter().collect();
+            rows.extend(to_vec(self.policy.dtamp.plan_rows(&self.obs_tensor(&obs)).squeeze_dim::<2>(1))?);
+        }
+        let c = rows.len() / frames.len().max(1);
+        self.support = Some(Tensor::from_data(TensorData::new(rows, [frames.len(), c]), &self.policy.device));
         Ok(self)
     }
 
@@ -175,7 +202,8 @@ impl DtampAgent {
         let dev = &self.policy.device;
         let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, c]), dev);
         let (dtamp, planner) = (&self.policy.dtamp, &self.planner);
-        let plan = self.rngs.noise(slots, |noise| dtamp.plan(t(x0), t(goal), planner, noise))?;
+        let support = self.support.as_ref();
+        let plan = self.rngs.noise(slots, |noise| dtamp.plan_among(t(x0), t(goal), planner, noise, support))?;
         let plan = self.snapped(plan);
         let [_, h, d] = plan.dims();
         let v = plan.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading the plan: {e:?}"))?;
@@ -308,7 +336,11 @@ impl Agent for DtampAgent {
             let first = tracker(self, s).step() == 0;
             let hit = tracker(self, s).observe(gi);
             let again = match self.mode {
-                PlanMode::Replan => hit,
+                PlanMode::Replan => match self.replan_on {
+                    ReplanOn::Reached => hit,
+                    // Only the reach-testing rules drop a target at a tested step.
+                    ReplanOn::Timeout => gi.is_some() && tracker(self, s).timed_out(),
+                },
                 // Every refresh re-plans, except the first step's (planned from s_0 just now).
                 PlanMode::Receding => gi.is_some() && !first && tracker(self, s).refreshing(),
                 _ => false,

@@ -10,7 +10,7 @@ use super::trivial::{RandomAgent, ZeroAgent};
 use super::{Agent, Observation, recorded_observation};
 use crate::config::{AgentKind, EvalConfig, Method};
 use crate::data::store::{Dataset, Pair};
-use crate::nn::config::NnConfig;
+use crate::nn::config::{CandidateScore, NnConfig};
 use anyhow::{Result, anyhow, bail};
 use burn::prelude::Device;
 use std::path::Path;
@@ -85,6 +85,10 @@ pub fn make_agent(s: &Setup) -> Result<Built> {
             if e.snap_milestones {
                 agent = agent.with_bank(&training_frames(s.ds, nn.obs, SNAP_STRIDE)?)?;
             }
+            let p = e.planner(&nn.planner);
+            if p.candidates > 1 && p.candidate_score == CandidateScore::Support {
+                agent = agent.with_support(&training_frames(s.ds, nn.obs, SNAP_STRIDE)?)?;
+            }
             Built { agent: Box::new(agent), nn: Some(nn), run_eval: Some(run_cfg.eval) }
         }
     })
@@ -107,6 +111,7 @@ pub fn dtamp_agent(policy: DtampPolicy, e: &EvalConfig, seed: u64, label: &str) 
         | AgentKind::Zero => PlanMode::Once,
     };
     DtampAgent::new(policy, planner, TrackerParams::of(e), mode, e.skill_action, seed, label)
+        .with_replan_on(e.replan_on)
 }
 
 /// `eval.snap_milestones`: every this many-th training frame is a milestone a plan can snap to.

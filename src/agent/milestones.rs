@@ -236,6 +236,11 @@ impl MilestoneTracker {
         self.closest = f32::INFINITY;
     }
 
+    /// Whether the step just observed dropped the target after τ_lim.
+    pub fn timed_out(&self) -> bool {
+        self.switches.last().is_some_and(|s| s.step == self.step && s.cause == SwitchCause::Timeout)
+    }
+
     /// Whether the step just observed refreshes the skill.
     pub fn refreshing(&self) -> bool {
         self.refresh
@@ -390,10 +395,31 @@ mod tests {
         assert_eq!(t.switches.last().unwrap().cause, SwitchCause::Timeout);
         assert_eq!(t.switches.last().unwrap().step, 48);
         assert_eq!(t.remaining().len(), 1);
+        // The drop is visible right after that step's test only (DTAMP + Replanning on timeouts).
+        assert!(!t.timed_out(), "the step after the drop");
         // The goal is never tested nor dropped.
         run(&mut t, 200, &[100.0, 0.0]);
         assert_eq!(t.remaining().len(), 1);
         assert!(!t.wants_encoding());
+    }
+
+    #[test]
+    fn a_timeout_is_reported_at_the_test_that_drops_the_target_and_a_reach_is_not() {
+        let mut t = MilestoneTracker::new(plan(4), params(MilestoneRule::Boundary));
+        let mut dropped_at = vec![];
+        for _ in 0..100 {
+            let step = t.step;
+            let want = t.wants_encoding();
+            t.observe(want.then_some(&[100.0, 0.0][..]));
+            if t.timed_out() {
+                dropped_at.push(step);
+            }
+            t.advance();
+        }
+        assert_eq!(dropped_at, vec![32, 64, 96], "each milestone dropped after τ_lim, the goal never");
+        let mut t = MilestoneTracker::new(plan(4), params(MilestoneRule::Boundary));
+        assert!(t.observe(Some(&[0.0, 0.0])));
+        assert!(!t.timed_out(), "a reached milestone is no timeout");
     }
 
     #[test]

@@ -140,6 +140,16 @@ pub struct PlannerOverrides {
     /// DTAMP + Replanning: what a fresh plan keeps, "budget" or "planned" (default: eval.replan_rows).
     #[arg(long, value_enum)]
     pub replan_rows: Option<ReplanRows>,
+    /// DTAMP + Replanning: re-plan when a milestone is "reached" or when one "timeout"s (default: eval.replan_on).
+    #[arg(long, value_enum)]
+    pub replan_on: Option<crate::config::ReplanOn>,
+    /// Plans sampled per pair, the critic's most reachable kept (default: eval.plan_candidates, else
+    /// the networks' planner.candidates; more than 1 needs a state-space planner).
+    #[arg(long)]
+    pub plan_candidates: Option<usize>,
+    /// How those candidates are ranked (default: eval.plan_score, else planner.candidate_score).
+    #[arg(long, value_enum)]
+    pub plan_score: Option<crate::nn::config::CandidateScore>,
 }
 
 /// `on` / `off` for a boolean flag.
@@ -199,6 +209,18 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     }
     if let Some(r) = p.replan_rows {
         e.replan_rows = r;
+    }
+    if let Some(r) = p.replan_on {
+        e.replan_on = r;
+    }
+    if let Some(n) = p.plan_candidates {
+        if !(1..=64).contains(&n) {
+            bail!("--plan-candidates {n}: must be in 1..=64");
+        }
+        e.plan_candidates = Some(n);
+    }
+    if let Some(score) = p.plan_score {
+        e.plan_score = Some(score);
     }
     if let Some(n) = o.rollouts {
         e.rollouts = Some(n);
@@ -383,6 +405,15 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
             "re-plans keep the {} rows",
             if e.replan_rows == ReplanRows::Planned { "planned" } else { "budgeted" }
         ));
+    }
+    if e.replan_on != run.replan_on {
+        v.push(format!("re-plans on {:?}", e.replan_on).to_lowercase());
+    }
+    if e.plan_candidates != run.plan_candidates {
+        v.push(format!("best of {} plans", e.plan_candidates.unwrap_or(1)));
+    }
+    if e.plan_score != run.plan_score {
+        v.push(format!("plans ranked by {:?}", e.plan_score.unwrap_or_default()).to_lowercase());
     }
     v.extend(skill_action_variant(e, run));
     v

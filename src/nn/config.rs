@@ -289,6 +289,31 @@ pub struct PlannerConfig {
     pub guidance_beta: f64,
     /// Δ_target / Δ_max (paper: 0.5).
     pub delta_target: f64,
+    /// Plans sampled per (start, goal) pair (ours; the reference: 1). With more than one the agent
+    /// keeps the plan whose weakest interval the critic finds most reachable
+    /// ([`Dtamp::plan_feasibility`](crate::nn::dtamp::Dtamp::plan_feasibility); `diffusion.space = "state"` only).
+    #[serde(default = "one_candidate")]
+    pub candidates: usize,
+    /// How candidates are ranked: "critic" (the weakest interval's reachability logit) or
+    /// "support" (the least supported row's distance to the nearest training state, negated).
+    #[serde(default)]
+    pub candidate_score: CandidateScore,
+}
+
+/// How a best-of-N planner ranks its candidate plans (`planner.candidate_score`).
+#[derive(Debug, Clone, Copy, Deserialize, serde::Serialize, PartialEq, Eq, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum CandidateScore {
+    /// The critic's weakest interval ([`Dtamp::plan_feasibility`](crate::nn::dtamp::Dtamp::plan_feasibility)).
+    #[default]
+    Critic,
+    /// The play data's support of the least supported row ([`plan_support`](crate::nn::dtamp::plan_support)).
+    Support,
+}
+
+fn one_candidate() -> usize {
+    1
 }
 
 /// Which negatives the critic's BCE uses.
@@ -645,6 +670,16 @@ impl NnConfig {
         finite_in("planner.clip_x0", p.clip_x0, 0.0, 1e6)?;
         finite_in("planner.guidance_beta", p.guidance_beta, 0.0, 100.0)?;
         finite_in("planner.delta_target", p.delta_target, 0.0, 1.0)?;
+        if !(1..=64).contains(&p.candidates) {
+            return bad("planner.candidates", p.candidates, "must be in 1..=64");
+        }
+        if p.candidates > 1 && self.diffusion.space != PlanSpace::State {
+            return bad(
+                "planner.candidates",
+                p.candidates,
+                "more than 1 needs diffusion.space = \"state\" (the critic scores planned states)",
+            );
+        }
         if p.guidance && !self.unet.delta_condition {
             return bad("planner.guidance", true, "needs unet.delta_condition = true (ε_θ must see Δ)");
         }

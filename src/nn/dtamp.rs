@@ -3,7 +3,7 @@
 //!
 //! (Design notes: docs/design.md, "Module notes", `nn/dtamp.rs`.)
 
-use crate::nn::config::{NegativeMode, NnConfig, ObsMode, PlanSpace, PlannerConfig};
+use crate::nn::config::{CandidateScore, NegativeMode, NnConfig, ObsMode, PlanSpace, PlannerConfig};
 use crate::nn::diffusion::planner::Planner;
 use crate::nn::grads::stop_gradient;
 use crate::nn::models::actor::Actor;
@@ -13,7 +13,7 @@ use crate::nn::models::mlp::l2_normalize;
 use crate::nn::models::perception::Obs;
 use crate::nn::rng::Noise;
 use crate::nn::trainer::{LossValues, Trainer, finite_values};
-use anyhow::{Result, bail};
+use anyhow::{Result, anyhow, bail};
 use burn::prelude::*;
 use burn::tensor::activation::softplus;
 use rand::Rng;
@@ -127,14 +127,64 @@ impl Dtamp {
     /// codes g_0, g_goal, or with `diffusion.space = "state"` the normalised states); the last row is
     /// g_goal. Each half of a planned code is L2-renormalised; a planned state is encoded by the goal
     /// encoders. Use a `valid()` model for speed.
+    /// With `opts.candidates` > 1 (state space only) that many plans are sampled one after another
+    /// and each pair keeps the best by `opts.candidate_score` ([`Dtamp::plan_among`]).
     pub fn plan(&self, x0: Tensor<2>, x_goal: Tensor<2>, opts: &PlannerConfig, noise: &mut Noise) -> Result<Tensor<3>> {
-        let x = self.planner.sample(x0, x_goal, opts, noise)?;
+        self.plan_among(x0, x_goal, opts, noise, None)
+    }
+
+    /// [`Dtamp::plan`], the candidates scored against `support` (normalised training states (N, C))
+    /// when `opts.candidate_score` is "support" ([`plan_support`]), else by [`Dtamp::plan_feasibility`].
+    pub fn plan_among(
+        &self,
+        x0: Tensor<2>,
+        x_goal: Tensor<2>,
+        opts: &PlannerConfig,
+        noise: &mut Noise,
+        support: Option<&Tensor<2>>,
+    ) -> Result<Tensor<3>> {
+        let x = if opts.candidates > 1 {
+            if self.cfg.diffusion.space != PlanSpace::State {
+                bail!(
+                    "planner.candidates = {} needs diffusion.space = \"state\" (the critic scores planned states)",
+                    opts.candidates
+                );
+            }
+            let plans = (0..opts.candidates)
+                .map(|_| self.planner.sample(x0.clone(), x_goal.clone(), opts, noise))
+                .collect::<Result<Vec<_>>>()?;
+            let score = |p: &Tensor<3>| match (opts.candidate_score, support) {
+                (CandidateScore::Critic, _) => Ok(self.plan_feasibility(p.clone())),
+                (CandidateScore::Support, Some(bank)) => Ok(plan_support(p.clone(), bank)),
+                (CandidateScore::Support, None) => {
+                    Err(anyhow!("planner.candidate_score = \"support\" needs the training states to score against"))
+                }
+            };
+            let scores = Tensor::stack::<2>(plans.iter().map(score).collect::<Result<Vec<_>>>()?, 1);
+            best_rows(plans, scores.argmax(1).squeeze_dim::<1>(1))
+        } else {
+            self.planner.sample(x0, x_goal, opts, noise)?
+        };
         let [_, h, _] = x.dims();
         let rows = x.narrow(1, 1, h - 1);
         Ok(match self.cfg.diffusion.space {
             PlanSpace::Code => normalize_halves(rows, self.cfg.half_dim()),
             PlanSpace::State => self.encode(&Obs::State(rows)),
         })
+    }
+
+    /// How reachable the critic finds a planned sequence of normalised states (B, H, C), row 0 the
+    /// start: for every interval k → k+1 the ensemble's minimum logit D(s_k, π(s_k, g^a_{k+1}),
+    /// g^c_{k+1}) that the actor's skill from s_k leads to s_{k+1}; the weakest interval's (B).
+    pub fn plan_feasibility(&self, states: Tensor<3>) -> Tensor<1> {
+        let [_, h, _] = states.dims();
+        let obs = Obs::State(states);
+        let (ea, ec) = (self.actor.embed(&obs), self.critic.embed(&obs));
+        let (ga, gc) = (self.actor.encode(ea.clone()), self.critic.encode(ec.clone()));
+        let k = h - 1;
+        let z = self.actor.forward(ea.narrow(1, 0, k), ga.narrow(1, 1, k));
+        let q = self.critic.min_q(ec.narrow(1, 0, k), z, gc.narrow(1, 1, k));
+        q.min_dim(1).squeeze_dim::<1>(1)
     }
 
     /// Decoded images (N, 3, S, S) of milestones (N, D); `None` in state mode.
@@ -250,6 +300,16 @@ impl Dtamp {
     }
 }
 
+/// Row b of `plans[best[b]]` for every row b: each pair's chosen candidate (B, H, C).
+fn best_rows(plans: Vec<Tensor<3>>, best: Tensor<1, Int>) -> Tensor<3> {
+    let ([b, h, c], n) = (plans[0].dims(), plans.len());
+    // Candidate-major stacking: candidate j's row i sits at j·B + i.
+    let rows = Tensor::cat(plans, 0).reshape([n * b, h * c]);
+    let offsets = Tensor::<1, Int>::arange(0..b as i64, &rows.device());
+    let idx = best.mul_scalar(b as i64) + offsets;
+    rows.select(0, idx).reshape([b, h, c])
+}
+
 /// Rows 1 … h−1 (B, h−1, D) of the straight line from g_0 to g_goal (each (B, D)) in h points,
 /// each half renormalised: the last row is g_goal. The planner's control (agent and probe).
 pub fn straight_line(g0: Tensor<2>, g_goal: Tensor<2>, h: usize, half_dim: usize) -> Tensor<3> {
@@ -320,9 +380,16 @@ impl Trainer<Dtamp> {
     }
 }
 
-/// Each row of `m` (M, D) replaced by its nearest row of `bank` (N, D) in squared L2 (`bank` is
-/// searched in chunks of rows, so no (M, N) matrix larger than `M × 8192` is made).
+/// Each row of `m` (M, D) replaced by its nearest row of `bank` (N, D) in squared L2.
 pub fn snap_to_bank(m: Tensor<2>, bank: &Tensor<2>) -> Tensor<2> {
+    let (_, idx) = nearest_in_bank(m, bank);
+    bank.clone().select(0, idx)
+}
+
+/// For each row of `m` (M, D) its squared L2 distance to the nearest row of `bank` (N, D) and that
+/// row's index, each (M). `bank` is searched in chunks of rows, so no (M, N) matrix larger than
+/// `M × 8192` is made.
+pub fn nearest_in_bank(m: Tensor<2>, bank: &Tensor<2>) -> (Tensor<1>, Tensor<1, Int>) {
     let [n, _] = bank.dims();
     let m2 = m.clone().powi_scalar(2).sum_dim(1);
     let (mut best_d, mut best_i): (Option<Tensor<2>>, Option<Tensor<2, Int>>) = (None, None);
@@ -341,8 +408,16 @@ pub fn snap_to_bank(m: Tensor<2>, bank: &Tensor<2>) -> Tensor<2> {
             _ => (Some(dmin), Some(imin)),
         };
     }
-    let idx = best_i.expect("a non-empty bank").squeeze_dim::<1>(1);
-    bank.clone().select(0, idx)
+    let d = best_d.expect("a non-empty bank").squeeze_dim::<1>(1).clamp_min(0.0);
+    (d, best_i.expect("a non-empty bank").squeeze_dim::<1>(1))
+}
+
+/// How far a planned state sequence (B, H, C) strays from the play data `bank` (N, C): minus the
+/// squared distance of its least supported row 1 … H−1 to the nearest bank row (B); higher is better.
+pub fn plan_support(states: Tensor<3>, bank: &Tensor<2>) -> Tensor<1> {
+    let [b, h, c] = states.dims();
+    let (d, _) = nearest_in_bank(states.narrow(1, 1, h - 1).reshape([b * (h - 1), c]), bank);
+    d.reshape([b, h - 1]).max_dim(1).squeeze_dim::<1>(1).neg()
 }
 
 #[cfg(test)]

@@ -33,6 +33,11 @@ impl<M: Module> Trainer<M> {
         self
     }
 
+    /// The learning rate of the next updates (a schedule sets it before each).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
     /// Backpropagates `loss`, clips, and takes one Adam step. Returns the gradient norm when
     /// clipping is on (else 0).
     pub fn apply(&mut self, loss: Tensor<1>) -> f64 {

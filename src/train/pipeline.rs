@@ -483,7 +483,7 @@ fn train_dtamp(
 
 /// The planner-only stage (`train.planner_steps`, ours): the DTAMP encoders frozen, every training
 /// frame encoded once, then ε_θ alone trained on sequences of those codes (the DTAMP stage's
-/// sequence sampler, batch `train.planner_batch`, Adam at `train.planner_lr`). Checkpoints go to
+/// sequence sampler, batch `train.planner_batch`, Adam at `train.planner_lr` on `train.planner_lr_schedule`). Checkpoints go to
 /// `checkpoints/planner/` (the U-Net and its optimiser); the agent loads that planner over the
 /// DTAMP checkpoint's.
 fn train_planner(
@@ -528,6 +528,7 @@ fn train_planner(
     let codes = Codes::encode(&encoders, nn, &sampler, data.frames(), &opts.device)?;
     for step in start..t.planner_steps {
         let mut rng = step_rng(opts.seed, 5, step);
+        trainer.set_lr(t.planner_lr_schedule.at(t.planner_lr, step, t.planner_steps));
         let v = planner_update(&mut trainer, &codes, &mut sampler, &nn.diffusion, &mut rng, &dev)
             .context("planner stage")?;
         if let Some(a) = avg.as_mut() {
