@@ -874,13 +874,19 @@ fn unet_output_has_the_input_shape() {
     assert_eq!(y.dims(), [3, cfg.diffusion.horizon, 5]);
 }
 
-#[test]
-fn a_state_space_planner_plans_normalised_states_and_hands_back_their_codes() {
+/// The tiny networks on states, planning in state space with the residual condition (validated).
+fn state_space_tiny() -> NnConfig {
     let mut cfg = NnConfig::tiny();
     cfg.obs = ObsMode::State;
     cfg.diffusion.space = PlanSpace::State;
     cfg.diffusion.condition = PlanCondition::Residual;
     cfg.validate().unwrap();
+    cfg
+}
+
+#[test]
+fn a_state_space_planner_plans_normalised_states_and_hands_back_their_codes() {
+    let cfg = state_space_tiny();
     assert_eq!(cfg.plan_dim(), cfg.state_dim);
     let device = cpu();
     let d = Dtamp::new(&cfg, &device);
@@ -912,11 +918,7 @@ fn a_state_space_planner_plans_normalised_states_and_hands_back_their_codes() {
 
 #[test]
 fn best_of_n_plans_keeps_each_pairs_most_reachable_candidate() {
-    let mut cfg = NnConfig::tiny();
-    cfg.obs = ObsMode::State;
-    cfg.diffusion.space = PlanSpace::State;
-    cfg.diffusion.condition = PlanCondition::Residual;
-    cfg.validate().unwrap();
+    let cfg = state_space_tiny();
     let device = cpu();
     let d = Dtamp::new(&cfg, &device);
     let (b, s, h) = (3, cfg.state_dim, cfg.diffusion.horizon);
@@ -962,10 +964,7 @@ fn a_plans_support_is_its_least_supported_rows_distance_to_the_data() {
     let s = to_vec(plan_support(plans, &bank));
     assert!((s[0] - 0.0).abs() < 1e-5 && (s[1] + 4.0).abs() < 1e-5, "support {s:?}");
     // Best of 3 by support keeps, for every pair, the candidate whose worst row lies nearest the data.
-    let mut cfg = NnConfig::tiny();
-    cfg.obs = ObsMode::State;
-    cfg.diffusion.space = PlanSpace::State;
-    cfg.diffusion.condition = PlanCondition::Residual;
+    let cfg = state_space_tiny();
     let d = Dtamp::new(&cfg, &device);
     let (b, c, h) = (2, cfg.state_dim, cfg.diffusion.horizon);
     let x0 = gaussian_like([b, c], &device, &mut rng(41)).clamp(-1.0, 1.0);
