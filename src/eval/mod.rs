@@ -140,10 +140,11 @@ pub struct PlannerOverrides {
     /// DTAMP + Replanning: what a fresh plan keeps, "budget" or "planned" (default: eval.replan_rows).
     #[arg(long, value_enum)]
     pub replan_rows: Option<ReplanRows>,
-    /// DTAMP + Replanning: re-plan when a milestone is "reached" or when one "timeout"s (default: eval.replan_on).
+    /// DTAMP + Replanning: re-plan when a milestone is reached, or only when a target times out
+    /// (default: eval.replan_on).
     #[arg(long, value_enum)]
     pub replan_on: Option<crate::config::ReplanOn>,
-    /// Plans sampled per pair, the critic's most reachable kept (default: eval.plan_candidates, else
+    /// Plans sampled per pair, the best by --plan-score kept (default: eval.plan_candidates, else
     /// the networks' planner.candidates; more than 1 needs a state-space planner).
     #[arg(long)]
     pub plan_candidates: Option<usize>,
