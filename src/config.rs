@@ -342,8 +342,8 @@ pub struct EvalConfig {
     /// (ours: the target dropped after τ_lim; boundary and paper milestone rules).
     #[serde(default)]
     pub replan_on: ReplanOn,
-    /// Plans sampled per pair, the one whose weakest interval the critic finds most reachable kept
-    /// (ours; absent: the networks' `planner.candidates`, 1 = the reference).
+    /// Plans sampled per pair, the best by `plan_score` kept (ours; absent: the networks'
+    /// `planner.candidates`, 1 = the reference).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plan_candidates: Option<usize>,
     /// How those candidates are ranked, "critic" or "support" (absent: `planner.candidate_score`).

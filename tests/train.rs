@@ -486,6 +486,27 @@ fn a_state_space_planner_trains_and_evaluates_end_to_end() {
     let r = evaluate_run(&s, 3);
     assert!(!r.rollouts.is_empty() && r.rollouts.iter().all(|x| x.plans == 1), "every rollout planned once");
     assert!(r.plans_per_rollout == 1.0 && r.plan_ms > 0.0);
+    // Best of 2 plans ranked by the training states' support, re-planned on timeouts: the switches
+    // reach the agent (its label and the report's [eval] say so) and every rollout finishes.
+    let eo = dtamp::eval::EvalOpts {
+        dataset: Some(s.data_dir.clone()),
+        out: Some(s.run_dir.join("eval-variant")),
+        agent: Some(dtamp::config::AgentKind::DtampReplan),
+        planner: dtamp::eval::PlannerOverrides {
+            plan_candidates: Some(2),
+            plan_score: Some(dtamp::nn::config::CandidateScore::Support),
+            replan_on: Some(dtamp::config::ReplanOn::Timeout),
+            ..Default::default()
+        },
+        ..dtamp::eval::EvalOpts::new(s.run_dir.clone(), 3, dtamp::nn::device::DeviceSpec::Cpu.device())
+    };
+    let v = dtamp::eval::evaluate(&eo).unwrap();
+    for part in ["best of 2 plans", "ranked by support", "re-plans on timeout"] {
+        assert!(v.agent.contains(part), "label {:?} lacks {part:?}", v.agent);
+    }
+    assert_eq!((v.eval.plan_candidates, v.eval.replan_on), (Some(2), dtamp::config::ReplanOn::Timeout));
+    assert_eq!(v.rollouts.len(), r.rollouts.len());
+    assert!(v.rollouts.iter().all(|x| x.error.is_none() && x.plans >= 1));
     // The planner probe compares plans with recorded codes: a state-space run is refused by name.
     let err = dtamp::train::probe::probe_planner(&dtamp::train::probe::ProbeOpts {
         steps: 0,

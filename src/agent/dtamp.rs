@@ -131,26 +131,25 @@ impl DtampAgent {
 
     /// Snaps every planned milestone but the goal to the nearest of these training frames' codes.
     pub fn with_bank(mut self, frames: &[Observation]) -> Result<Self> {
-        let mut codes = Vec::with_capacity(frames.len());
-        for chunk in frames.chunks(1024) {
-            codes.extend(self.encode(&chunk.iter().collect::<Vec<_>>())?.concat());
-        }
-        let d = self.policy.nn.goal_dim;
-        self.bank = Some(Tensor::from_data(TensorData::new(codes, [frames.len(), d]), &self.policy.device));
+        self.bank = Some(self.frame_rows(frames, |d, obs| d.encode(obs)));
         Ok(self)
     }
 
     /// Candidate plans are scored against these training frames' planning rows
     /// (`planner.candidate_score = "support"`).
     pub fn with_support(mut self, frames: &[Observation]) -> Result<Self> {
-        let mut rows = Vec::with_capacity(frames.len());
-        for chunk in frames.chunks(1024) {
-            let obs: Vec<&Observation> = chunk.iter().collect();
-            rows.extend(to_vec(self.policy.dtamp.plan_rows(&self.obs_tensor(&obs)).squeeze_dim::<2>(1))?);
-        }
-        let c = rows.len() / frames.len().max(1);
-        self.support = Some(Tensor::from_data(TensorData::new(rows, [frames.len(), c]), &self.policy.device));
+        self.support = Some(self.frame_rows(frames, |d, obs| d.plan_rows(obs)));
         Ok(self)
+    }
+
+    /// `rows(dtamp, obs)` (B, 1, C) of every frame, in chunks of 1 024, as one (N, C) tensor.
+    fn frame_rows(&self, frames: &[Observation], rows: impl Fn(&Dtamp, &Obs) -> Tensor<3>) -> Tensor<2> {
+        let mut chunks = Vec::with_capacity(frames.len().div_ceil(1024));
+        for chunk in frames.chunks(1024) {
+            let obs = self.obs_tensor(&chunk.iter().collect::<Vec<_>>());
+            chunks.push(rows(&self.policy.dtamp, &obs).squeeze_dim::<2>(1));
+        }
+        Tensor::cat(chunks, 0)
     }
 
     /// A plan (B, H−1, D) with its milestones but the last snapped to the bank, when there is one.

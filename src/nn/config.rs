@@ -289,9 +289,8 @@ pub struct PlannerConfig {
     pub guidance_beta: f64,
     /// Δ_target / Δ_max (paper: 0.5).
     pub delta_target: f64,
-    /// Plans sampled per (start, goal) pair (ours; the reference: 1). With more than one the agent
-    /// keeps the plan whose weakest interval the critic finds most reachable
-    /// ([`Dtamp::plan_feasibility`](crate::nn::dtamp::Dtamp::plan_feasibility); `diffusion.space = "state"` only).
+    /// Plans sampled per (start, goal) pair (ours; the reference: 1). With more than one each pair
+    /// keeps the best by `candidate_score` (`diffusion.space = "state"` only).
     #[serde(default = "one_candidate")]
     pub candidates: usize,
     /// How candidates are ranked: "critic" (the weakest interval's reachability logit) or
@@ -677,7 +676,7 @@ impl NnConfig {
             return bad(
                 "planner.candidates",
                 p.candidates,
-                "more than 1 needs diffusion.space = \"state\" (the critic scores planned states)",
+                "more than 1 needs diffusion.space = \"state\" (candidates are scored as planned states)",
             );
         }
         if p.guidance && !self.unet.delta_condition {

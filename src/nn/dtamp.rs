@@ -146,7 +146,7 @@ impl Dtamp {
         let x = if opts.candidates > 1 {
             if self.cfg.diffusion.space != PlanSpace::State {
                 bail!(
-                    "planner.candidates = {} needs diffusion.space = \"state\" (the critic scores planned states)",
+                    "planner.candidates = {} needs diffusion.space = \"state\" (candidates are scored as planned states)",
                     opts.candidates
                 );
             }

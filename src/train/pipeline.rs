@@ -483,9 +483,9 @@ fn train_dtamp(
 
 /// The planner-only stage (`train.planner_steps`, ours): the DTAMP encoders frozen, every training
 /// frame encoded once, then ε_θ alone trained on sequences of those codes (the DTAMP stage's
-/// sequence sampler, batch `train.planner_batch`, Adam at `train.planner_lr` on `train.planner_lr_schedule`). Checkpoints go to
-/// `checkpoints/planner/` (the U-Net and its optimiser); the agent loads that planner over the
-/// DTAMP checkpoint's.
+/// sequence sampler, batch `train.planner_batch`, Adam at `train.planner_lr` on
+/// `train.planner_lr_schedule`). Checkpoints go to `checkpoints/planner/` (the U-Net and its
+/// optimiser); the agent loads that planner over the DTAMP checkpoint's.
 fn train_planner(
     cfg: &Config,
     nn: &NnConfig,
