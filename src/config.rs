@@ -349,6 +349,9 @@ pub struct EvalConfig {
     /// How those candidates are ranked, "critic" or "support" (absent: `planner.candidate_score`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plan_score: Option<crate::nn::config::CandidateScore>,
+    /// A length-conditioned planner's k̂ quantile (absent: `planner.length_quantile`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub length_quantile: Option<f64>,
 }
 
 impl EvalConfig {
@@ -376,6 +379,9 @@ impl EvalConfig {
         }
         if let Some(score) = self.plan_score {
             p.candidate_score = score;
+        }
+        if let Some(q) = self.length_quantile {
+            p.length_quantile = Some(q);
         }
         p
     }
@@ -685,6 +691,9 @@ impl Config {
             }
         }
         let e = &self.eval;
+        if let Some(q) = e.length_quantile.filter(|q| !(q.is_finite() && *q > 0.0 && *q <= 1.0)) {
+            return bad("eval.length_quantile", q.to_string(), "must be in (0, 1]");
+        }
         if let Some(n) = e.plan_candidates.filter(|n| !(1..=64).contains(n)) {
             return bad("eval.plan_candidates", n.to_string(), "must be in 1..=64");
         }

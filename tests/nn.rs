@@ -433,6 +433,7 @@ fn path_sampler(sampler: SamplerKind) -> PlannerConfig {
         delta_target: 0.5,
         candidates: 1,
         candidate_score: CandidateScore::Critic,
+        length_quantile: None,
     }
 }
 
@@ -541,9 +542,14 @@ fn a_length_conditioned_planner_reaches_the_goal_at_the_planned_row() {
     let (x, ks) = walk_batch(64, &eval, &mut rng(12));
     let g0 = x.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
     let g1 = x.narrow(1, H - 1, 1).squeeze_dim::<2>(1);
-    let k_hat = to_vec(planner.planned_length(g0.clone(), g1.clone()).unwrap());
+    let k_hat = to_vec(planner.planned_length(g0.clone(), g1.clone(), None).unwrap());
     let right = k_hat.iter().zip(&ks).filter(|(a, b)| (**a - **b as f32).abs() < 0.5).count();
     assert!(right >= 48, "the length head is right on {right} of 64 walks");
+    // The mode has probability ≥ 1/(H−1) > 5 %, so the 5 % quantile never lies above it, nor the 95 % below.
+    let low = to_vec(planner.planned_length(g0.clone(), g1.clone(), Some(0.05)).unwrap());
+    let high = to_vec(planner.planned_length(g0.clone(), g1.clone(), Some(0.95)).unwrap());
+    assert!(low.iter().zip(&k_hat).zip(&high).all(|((l, m), h)| l <= m && m <= h), "{low:?} {k_hat:?} {high:?}");
+    assert!(low.iter().zip(&high).any(|(l, h)| l < h), "some heads are unsure: the quantiles differ");
     let opts = path_sampler(SamplerKind::Ddim);
     let plan = to_vec(planner.sample(g0, g1, &opts, &mut Noise::Shared(&mut rng(13))).unwrap());
     // The first planned row within 0.1 of the goal, against the head's k̂.
@@ -984,4 +990,22 @@ fn a_plans_support_is_its_least_supported_rows_distance_to_the_data() {
     // Without the training states there is nothing to score against.
     let err = d.plan(x0.clone(), x0, &opts, &mut Noise::Shared(&mut rng(44))).unwrap_err().to_string();
     assert!(err.contains("candidate_score"), "{err}");
+}
+
+#[test]
+fn loss_weights_scale_the_weighted_dimensions_of_the_diffusion_loss() {
+    let nn = NnConfig::state();
+    let dev = cpu();
+    let p = Planner::from_config(&nn, &dev);
+    let c = nn.plan_dim();
+    let g = gaussian_like([4, nn.diffusion.horizon, c], &dev, &mut rng(5)).clamp(-1.0, 1.0);
+    let delta = Some(Tensor::<1>::ones([4], &dev));
+    let loss = |p: &Planner| {
+        p.loss_at(g.clone(), delta.clone(), &[5, 50, 150, 250], &mut rng(7)).unwrap().into_scalar::<f32>()
+    };
+    let base = loss(&p);
+    let doubled = loss(&p.clone().with_loss_weights(c, &[(0, c, 2.0)]));
+    assert!((doubled - 2.0 * base).abs() < 1e-4 * base.max(1e-3), "{doubled} against 2 × {base}");
+    let hand = loss(&p.clone().with_loss_weights(c, &[(0, 3, 5.0)]));
+    assert!(hand > base && hand < 5.0 * base, "three dimensions of {c} weighted 5: {hand} against {base}");
 }

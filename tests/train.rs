@@ -127,6 +127,17 @@ fn the_pipeline_runs_end_to_end_and_resumes_exactly() {
     let n = dtamp::nn::config::NnConfig::tiny().diffusion.steps;
     assert_eq!(r.agent, format!("DTAMP [DDPM-{n}, guidance Δ_target 0.1]"));
     assert!(run.join(format!("eval-ddpm-{n}-guidance-target-0.1/report.json")).exists());
+    // `--record-plans` writes each rollout's sampled plan: H rows, row 0 the start.
+    let recorded =
+        dtamp::eval::EvalOpts { record_plans: true, out: Some(run.join("eval-recorded-plans")), ..ablation.clone() };
+    let n_rollouts = dtamp::eval::evaluate(&recorded).unwrap().rollouts.len();
+    let log = std::fs::read_to_string(run.join("eval-recorded-plans/plans.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(n_rollouts > 0);
+    assert_eq!(lines.len(), n_rollouts, "one line per rollout: {log}");
+    let rows = lines[0]["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), h, "the start and the H − 1 planned rows");
+    assert!(rows.iter().all(|r| r.as_array().unwrap().len() == rows[0].as_array().unwrap().len()));
     // So does the robustness experiment's noise level.
     let noisy = dtamp::eval::EvalOpts { planner: Default::default(), random_action_prob: Some(0.5), ..ablation };
     let r = dtamp::eval::evaluate(&noisy).unwrap();

@@ -202,10 +202,17 @@ impl DtampAgent {
         let t = |v: &[Vec<f32>]| Tensor::<2>::from_data(TensorData::new(v.concat(), [b, c]), dev);
         let (dtamp, planner) = (&self.policy.dtamp, &self.planner);
         let support = self.support.as_ref();
-        let plan = self.rngs.noise(slots, |noise| dtamp.plan_among(t(x0), t(goal), planner, noise, support))?;
-        let plan = self.snapped(plan);
+        let x = self.rngs.noise(slots, |noise| dtamp.sample_plan(t(x0), t(goal), planner, noise, support))?;
+        let plan = self.snapped(dtamp.milestones_of(x.clone()));
         let [_, h, d] = plan.dims();
         let v = plan.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading the plan: {e:?}"))?;
+        let [_, hx, c] = x.dims();
+        let vx = x.try_into_vec_as::<f32>().map_err(|e| anyhow!("reading the planned rows: {e:?}"))?;
+        for (&s, p) in slots.iter().zip(vx.chunks(hx * c)) {
+            if let Some(slot) = self.slots[s].as_mut().filter(|sl| sl.trace.planned.is_empty()) {
+                slot.trace.planned = rows(p, hx);
+            }
+        }
         Ok(v.chunks(h * d).map(|p| rows(p, h)).collect())
     }
 

@@ -96,6 +96,9 @@ pub struct AgentTrace {
     pub plans: usize,
     /// The initial plan g_1 … g_goal, for milestone dumps (empty for non-planning agents).
     pub plan: Vec<Vec<f32>>,
+    /// The initial plan's sampled rows in planning space, row 0 the start (codes, or the normalised
+    /// states of a state-space planner), for `evaluate --record-plans` (empty without a planner).
+    pub planned: Vec<Vec<f32>>,
     /// Target switches (step, remaining, cause).
     pub switches: Vec<milestones::Switch>,
 }

@@ -72,3 +72,56 @@ pub fn write_gif(path: &Path, r: &RolloutRecord, size: u32) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
     Ok(())
 }
+
+/// The file `evaluate --record-plans` writes into the report folder.
+pub const PLAN_LOG: &str = "plans.jsonl";
+
+/// `plans.jsonl`: one JSON line per finished rollout with its initial plan's sampled rows
+/// ([`RolloutRecord::planned`]; row 0 the start), appended as rollouts finish, so that a resumed
+/// evaluation adds the rollouts it runs to the lines already there.
+pub struct PlanLog {
+    file: std::io::BufWriter<std::fs::File>,
+    path: std::path::PathBuf,
+}
+
+#[derive(serde::Serialize)]
+struct PlanLine<'a> {
+    rollout: usize,
+    start: usize,
+    end: usize,
+    n_tasks: u32,
+    tasks: &'a [String],
+    success: bool,
+    rows: &'a [Vec<f32>],
+}
+
+impl PlanLog {
+    pub fn create(path: &Path) -> Result<PlanLog> {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        Ok(PlanLog { file: std::io::BufWriter::new(file), path: path.to_path_buf() })
+    }
+
+    /// Appends rollout `i`'s plan (flushed at once).
+    pub fn append(&mut self, i: usize, r: &RolloutRecord) -> Result<()> {
+        use std::io::Write;
+        let line = PlanLine {
+            rollout: i,
+            start: r.start,
+            end: r.end,
+            n_tasks: r.n_tasks,
+            tasks: &r.tasks,
+            success: r.success,
+            rows: &r.planned,
+        };
+        let write = |f: &mut std::io::BufWriter<std::fs::File>| -> std::io::Result<()> {
+            serde_json::to_writer(&mut *f, &line)?;
+            f.write_all(b"\n")?;
+            f.flush()
+        };
+        write(&mut self.file).with_context(|| format!("writing {}", self.path.display()))
+    }
+}

@@ -68,6 +68,10 @@ pub struct EvalOpts {
     pub pair_order: Option<PairOrder>,
     #[command(flatten)]
     pub planner: PlannerOverrides,
+    /// Also write each rollout's initial plan to `plans.jsonl` in the report folder: the planner's
+    /// sampled rows, row 0 the start (the normalised states of a state-space planner, else codes).
+    #[arg(long)]
+    pub record_plans: bool,
     /// Robustness: probability of a random action per step (default: the run's
     /// sim.random_action_prob).
     #[arg(long)]
@@ -97,6 +101,7 @@ impl EvalOpts {
             only_task: None,
             pair_order: None,
             planner: PlannerOverrides::default(),
+            record_plans: false,
             random_action_prob: None,
             seed,
             device,
@@ -151,6 +156,11 @@ pub struct PlannerOverrides {
     /// How those candidates are ranked (default: eval.plan_score, else planner.candidate_score).
     #[arg(long, value_enum)]
     pub plan_score: Option<crate::nn::config::CandidateScore>,
+    /// A length-conditioned planner's k̂: the smallest k whose cumulative head probability reaches
+    /// this quantile, in (0, 1] (default: eval.length_quantile, else planner.length_quantile, else
+    /// the head's most probable k).
+    #[arg(long)]
+    pub length_quantile: Option<f64>,
 }
 
 /// `on` / `off` for a boolean flag.
@@ -222,6 +232,12 @@ pub fn eval_config(cfg: &Config, o: &EvalOpts) -> Result<EvalConfig> {
     }
     if let Some(score) = p.plan_score {
         e.plan_score = Some(score);
+    }
+    if let Some(q) = p.length_quantile {
+        if !(q.is_finite() && q > 0.0 && q <= 1.0) {
+            bail!("--length-quantile {q}: must be in (0, 1]");
+        }
+        e.length_quantile = Some(q);
     }
     if let Some(n) = o.rollouts {
         e.rollouts = Some(n);
@@ -416,6 +432,9 @@ fn planner_variant(nn: &PlannerConfig, steps: usize, e: &EvalConfig, run: &EvalC
     if e.plan_score != run.plan_score {
         v.push(format!("plans ranked by {:?}", e.plan_score.unwrap_or_default()).to_lowercase());
     }
+    if let Some(q) = e.length_quantile.filter(|_| e.length_quantile != run.length_quantile) {
+        v.push(format!("length quantile {q}"));
+    }
     v.extend(skill_action_variant(e, run));
     v
 }
@@ -592,9 +611,13 @@ pub fn evaluate(o: &EvalOpts) -> Result<Report> {
     }
     let todo: Vec<usize> = (0..specs.len()).filter(|i| !done.contains_key(i)).collect();
     let static_size = ds.meta.static_size;
+    let mut plans = if o.record_plans { Some(dump::PlanLog::create(&out.join(dump::PLAN_LOG))?) } else { None };
     let fresh = run_some_rollouts(&cfg, &ds, &specs, &todo, agent.as_mut(), o.show_progress, &mut |i, r| {
         if !r.frames.is_empty() {
             dump::write_gif(&out.join(format!("rollout_{i}.gif")), r, static_size)?;
+        }
+        if let Some(log) = plans.as_mut() {
+            log.append(i, r)?;
         }
         journal.append(i, r)
     })?;

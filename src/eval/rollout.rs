@@ -58,6 +58,9 @@ pub struct RolloutRecord {
     pub error: Option<String>,
     #[serde(skip)]
     pub plan: Vec<Vec<f32>>,
+    /// The initial plan's sampled planning-space rows ([`crate::agent::AgentTrace::planned`]).
+    #[serde(skip)]
+    pub planned: Vec<Vec<f32>>,
     /// Every frame the agent saw (start first), when kept.
     #[serde(skip)]
     pub frames: Vec<Vec<u8>>,
@@ -342,6 +345,7 @@ fn rollouts(
                     switches: trace.switches,
                     error: a.error,
                     plan: trace.plan,
+                    planned: trace.planned,
                     frames: a.frames,
                     goal_image: a.goal_image,
                 };

@@ -193,6 +193,21 @@ pub struct DiffusionConfig {
     /// many of its rows a pair needs, and averaging over that guess blurs every row.
     #[serde(default)]
     pub length_condition: bool,
+    /// The residual's line at the plan's pace (ours; needs `length_condition` and `condition =
+    /// "residual"`): ε_θ diffuses the deviation from a line that reaches g_goal at row k and holds
+    /// it (training: each sequence's goal row; sampling: the head's k̂, the rows after it then g_goal
+    /// exactly), instead of the line over all H rows, which a plan at the data's faster pace must
+    /// undo in every row and which leaks into the plan wherever ε_θ is unsure (a block lifted by a
+    /// ramp before the hand arrives).
+    #[serde(default)]
+    pub paced_line: bool,
+    /// Weights of ranges of the planner's dimensions in its diffusion loss (ours; absent: every
+    /// dimension 1, the reference): `[[first, end, weight], …]`, dimensions first ≤ d < end. A
+    /// state-space planner's min–max scaled hand and hand-to-block offsets (the first 3 and the last
+    /// 9 of the 60 state features) span the workspace, so the centimetres a grasp needs are a few
+    /// hundredths of their range and count for little in an unweighted loss.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loss_weights: Vec<(usize, usize, f64)>,
     /// What the planner diffuses: "code" (the reference: milestone codes g = [g^a ; g^c]) or
     /// "state" (ours, `obs = "state"` only: the min–max normalised states themselves, each planned
     /// row then encoded by the frozen goal encoders into the milestone the actor aims at). In state
@@ -297,6 +312,12 @@ pub struct PlannerConfig {
     /// "support" (the least supported row's distance to the nearest training state, negated).
     #[serde(default)]
     pub candidate_score: CandidateScore,
+    /// A length-conditioned planner's k̂ (ours, `diffusion.length_condition`): absent = the length
+    /// head's most probable k; q = the smallest k whose cumulative head probability reaches q (the
+    /// head learns the play's pace, detours and idling included; a low q plans a pair at the pace of
+    /// its shorter recorded paths).
+    #[serde(default)]
+    pub length_quantile: Option<f64>,
 }
 
 /// How a best-of-N planner ranks its candidate plans (`planner.candidate_score`).
@@ -690,6 +711,28 @@ impl NnConfig {
                 "needs diffusion.goal_padding = true and unet.delta_condition = true (ε_θ sees the length as Δ)",
             );
         }
+        if let Some(q) = p.length_quantile.filter(|q| !(q.is_finite() && *q > 0.0 && *q <= 1.0)) {
+            return bad("planner.length_quantile", q, "must be in (0, 1]");
+        }
+        let dims = self.plan_dim();
+        if let Some(&(a, b, w)) =
+            d.loss_weights.iter().find(|&&(a, b, w)| !(a < b && b <= dims && w.is_finite() && w > 0.0))
+        {
+            return bad(
+                "diffusion.loss_weights",
+                (a, b, w),
+                &format!(
+                    "each [first, end, weight] needs first < end ≤ {dims} (the planner's dimensions) and weight > 0"
+                ),
+            );
+        }
+        if d.paced_line && !(d.length_condition && d.condition == PlanCondition::Residual) {
+            return bad(
+                "diffusion.paced_line",
+                true,
+                "needs diffusion.length_condition = true and diffusion.condition = \"residual\"",
+            );
+        }
         if d.length_condition && p.guidance {
             return bad("diffusion.length_condition", true, "cannot be combined with planner.guidance (both use Δ)");
         }
@@ -797,6 +840,13 @@ mod tests {
                 "goal_padding = true",
                 "goal_padding = false\nlength_condition = true",
                 "diffusion.length_condition",
+            ),
+            (STATE_TOML, "goal_padding = true", "goal_padding = true\npaced_line = true", "diffusion.paced_line"),
+            (
+                STATE_TOML,
+                "goal_padding = true",
+                "goal_padding = true\nloss_weights = [[51, 61, 5.0]]",
+                "diffusion.loss_weights",
             ),
         ];
         for (base, from, to, key) in cases {

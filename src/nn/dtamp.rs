@@ -143,7 +143,21 @@ impl Dtamp {
         noise: &mut Noise,
         support: Option<&Tensor<2>>,
     ) -> Result<Tensor<3>> {
-        let x = if opts.candidates > 1 {
+        Ok(self.milestones_of(self.sample_plan(x0, x_goal, opts, noise, support)?))
+    }
+
+    /// The planner's sampled rows (B, H, C) in planning space, row 0 the start (codes, or with
+    /// `diffusion.space = "state"` normalised states), before [`Dtamp::milestones_of`] turns them
+    /// into milestones; the candidates chosen as in [`Dtamp::plan_among`].
+    pub fn sample_plan(
+        &self,
+        x0: Tensor<2>,
+        x_goal: Tensor<2>,
+        opts: &PlannerConfig,
+        noise: &mut Noise,
+        support: Option<&Tensor<2>>,
+    ) -> Result<Tensor<3>> {
+        Ok(if opts.candidates > 1 {
             if self.cfg.diffusion.space != PlanSpace::State {
                 bail!(
                     "planner.candidates = {} needs diffusion.space = \"state\" (candidates are scored as planned states)",
@@ -164,13 +178,18 @@ impl Dtamp {
             best_rows(plans, scores.argmax(1).squeeze_dim::<1>(1))
         } else {
             self.planner.sample(x0, x_goal, opts, noise)?
-        };
+        })
+    }
+
+    /// Milestones g_1..g_{H−1} (B, H−1, D) of sampled planning-space rows `x` (B, H, C): each half of
+    /// a planned code L2-renormalised, or each planned state encoded by the goal encoders.
+    pub fn milestones_of(&self, x: Tensor<3>) -> Tensor<3> {
         let [_, h, _] = x.dims();
         let rows = x.narrow(1, 1, h - 1);
-        Ok(match self.cfg.diffusion.space {
+        match self.cfg.diffusion.space {
             PlanSpace::Code => normalize_halves(rows, self.cfg.half_dim()),
             PlanSpace::State => self.encode(&Obs::State(rows)),
-        })
+        }
     }
 
     /// How reachable the critic finds a planned sequence of normalised states (B, H, C), row 0 the

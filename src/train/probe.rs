@@ -280,7 +280,7 @@ fn measure(
     }
     let g0 = set.g.clone().narrow(1, 0, 1).squeeze_dim::<2>(1);
     let g1 = set.g.clone().narrow(1, h - 1, 1).squeeze_dim::<2>(1);
-    let length_error = match planner.planned_length(g0.clone(), g1.clone()) {
+    let length_error = match planner.planned_length(g0.clone(), g1.clone(), opts.length_quantile) {
         Some(k) => {
             let k = to_vec(k.unsqueeze_dim::<2>(1))?;
             Some(k.iter().zip(&set.goal_rows).map(|(&a, &b)| (a as f64 - b as f64).abs()).sum::<f64>() / b as f64)

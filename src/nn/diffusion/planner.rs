@@ -30,6 +30,12 @@ pub struct Planner {
     /// `diffusion.length_condition`: logits of k ∈ 1 … H−1 (the intervals until the goal row)
     /// from s·g_0 ‖ s·g_goal; ε_θ is then conditioned on k/(H−1) in place of Δ/Δ_max.
     length_head: Option<Mlp>,
+    /// `diffusion.paced_line`: the residual's line reaches g_goal at the plan's length k.
+    #[module(skip)]
+    paced: bool,
+    /// `diffusion.loss_weights` as one weight per dimension (C); `None`: all 1.
+    #[module(skip)]
+    dim_weights: Option<Vec<f32>>,
 }
 
 impl Planner {
@@ -66,6 +72,8 @@ impl Planner {
             prediction: Prediction::Epsilon,
             condition,
             length_head: None,
+            paced: false,
+            dim_weights: None,
         }
     }
 
@@ -96,7 +104,41 @@ impl Planner {
         let p = Planner::conditioned(&nn.unet, nn.plan_dim(), d.horizon, d.steps, d.cosine_s, d.condition, device)
             .with_latent_scale(nn.plan_scale())
             .with_prediction(d.prediction);
-        if d.length_condition { p.with_length_head(nn.plan_dim(), device) } else { p }
+        let p = if d.length_condition { p.with_length_head(nn.plan_dim(), device) } else { p };
+        let p = if d.paced_line { p.with_paced_line() } else { p };
+        p.with_loss_weights(nn.plan_dim(), &d.loss_weights)
+    }
+
+    /// Weights ranges [first, end) of the C dimensions in the diffusion loss (`diffusion.loss_weights`;
+    /// none: all 1).
+    pub fn with_loss_weights(mut self, c: usize, ranges: &[(usize, usize, f64)]) -> Planner {
+        if ranges.is_empty() {
+            return self;
+        }
+        let mut w = vec![1f32; c];
+        for &(a, b, weight) in ranges {
+            w[a.min(c)..b.min(c)].iter_mut().for_each(|x| *x = weight as f32);
+        }
+        self.dim_weights = Some(w);
+        self
+    }
+
+    /// The residual's line reaches g_goal at each plan's length k (`diffusion.paced_line`; a
+    /// length-conditioned residual planner only).
+    pub fn with_paced_line(mut self) -> Planner {
+        self.paced = true;
+        self
+    }
+
+    /// The rows k of the goal per sequence from a length condition k/(H−1) (B), when the line is paced.
+    fn paced_rows(&self, condition: Option<&Tensor<1>>) -> Result<Option<Vec<usize>>> {
+        let (true, Some(c)) = (self.paced && self.length_head.is_some(), condition) else { return Ok(None) };
+        let v = c.clone().try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("the plan lengths: {e:?}"))?;
+        Ok(Some(
+            v.iter()
+                .map(|&x| ((x as f64 * (self.horizon - 1) as f64).round() as usize).clamp(1, self.horizon - 1))
+                .collect(),
+        ))
     }
 
     /// Whether ε_θ's Δ input is the plan's length k/(H−1) (`diffusion.length_condition`).
@@ -124,9 +166,15 @@ impl Planner {
         Some((logp * onehot).sum_dim(1).mean().neg())
     }
 
-    /// The length head's k̂ (the most probable k ∈ 1 … H−1) per sequence; `None` without a length head.
-    pub fn planned_length(&self, g0: Tensor<2>, g_goal: Tensor<2>) -> Option<Tensor<1>> {
-        self.length_logits(g0, g_goal).map(|l| l.argmax(1).float().squeeze_dim(1).add_scalar(1.0))
+    /// The length head's k̂ ∈ 1 … H−1 per sequence: the most probable k, or with `quantile` q the
+    /// smallest k whose cumulative probability reaches q (`planner.length_quantile`); `None` without
+    /// a length head.
+    pub fn planned_length(&self, g0: Tensor<2>, g_goal: Tensor<2>, quantile: Option<f64>) -> Option<Tensor<1>> {
+        let logits = self.length_logits(g0, g_goal)?;
+        Some(match quantile {
+            None => logits.argmax(1).float().squeeze_dim(1).add_scalar(1.0),
+            Some(q) => quantile_class(burn::tensor::activation::softmax(logits, 1), q),
+        })
     }
 
     pub fn schedule(&self) -> &NoiseSchedule {
@@ -168,9 +216,11 @@ impl Planner {
         let g = g.mul_scalar(self.latent_scale);
         let (g0, g1) = (row(&g, 0), row(&g, h - 1));
         let context = self.context(&g0, &g1);
-        // What is diffused: g itself, or its deviation from the straight line g_0 → g_goal.
+        // What is diffused: g itself, or its deviation from the straight line g_0 → g_goal (at the
+        // sequence's own pace with `diffusion.paced_line`).
+        let paced = self.paced_rows(delta.as_ref())?;
         let g = match self.condition {
-            PlanCondition::Residual => g - line(&g0, &g1, h),
+            PlanCondition::Residual => g - paced_line(&g0, &g1, h, paced.as_deref()),
             PlanCondition::Inpaint | PlanCondition::Concat => g,
         };
         let inpaint = endpoints_of(&g);
@@ -195,7 +245,11 @@ impl Planner {
                 eps * a - g * s * free
             }
         };
-        Ok((out - target).powi_scalar(2).mean())
+        let err = (out - target).powi_scalar(2);
+        Ok(match &self.dim_weights {
+            Some(w) => (err * Tensor::<3>::from_data(TensorData::new(w.clone(), [1, 1, c]), &device)).mean(),
+            None => err.mean(),
+        })
     }
 
     /// Samples (B, H, C) sequences with rows 0 and H−1 fixed to g_0 and g_goal (B, C).
@@ -208,7 +262,9 @@ impl Planner {
         noise: &mut Noise,
     ) -> Result<Tensor<3>> {
         // A length-conditioned planner plans as many intervals as its head expects.
-        let length = self.planned_length(g0.clone(), g_goal.clone()).map(|k| k.div_scalar((self.horizon - 1) as f64));
+        let length = self
+            .planned_length(g0.clone(), g_goal.clone(), opts.length_quantile)
+            .map(|k| k.div_scalar((self.horizon - 1) as f64));
         self.sample_at(g0, g_goal, length, opts, noise)
     }
 
@@ -238,7 +294,9 @@ impl Planner {
         let scheduler = scheduler_for(&self.schedule, opts.sampler, &scaled);
         let (g0, g_goal) = (g0.mul_scalar(s), g_goal.mul_scalar(s));
         let context = self.context(&g0, &g_goal);
-        let base = (self.condition == PlanCondition::Residual).then(|| line(&g0, &g_goal, self.horizon));
+        let paced = self.paced_rows(delta.as_ref())?;
+        let base = (self.condition == PlanCondition::Residual)
+            .then(|| paced_line(&g0, &g_goal, self.horizon, paced.as_deref()));
         let inpaint = match &base {
             Some(_) => Inpaint::endpoints(g0.zeros_like(), g0.zeros_like(), self.horizon),
             None => Inpaint::endpoints(g0.clone(), g_goal.clone(), self.horizon),
@@ -294,6 +352,11 @@ impl Planner {
             }
         };
         let x = sample(scheduler.as_ref(), eps_fn, [b, self.horizon, c], &inpaint, &device, noise);
+        // A paced plan holds g_goal exactly after its row k, as its training sequences do.
+        let x = match &paced {
+            Some(k) => x * before_rows(k, self.horizon, &device),
+            None => x,
+        };
         Ok(match base {
             // The line's last row is g_0 + (g_goal − g_0) · 1, not g_goal to the bit: set both again.
             Some(base) => Inpaint::endpoints(g0, g_goal, self.horizon).apply(x + base),
@@ -324,6 +387,22 @@ fn line(g0: &Tensor<2>, g_goal: &Tensor<2>, h: usize) -> Tensor<3> {
     a.clone() + (b - a) * u
 }
 
+/// The line from g_0 that reaches g_goal at row `k[i]` of sequence i and holds it (B, h, C); the
+/// straight line over all `h` rows without `k`.
+fn paced_line(g0: &Tensor<2>, g_goal: &Tensor<2>, h: usize, k: Option<&[usize]>) -> Tensor<3> {
+    let Some(k) = k else { return line(g0, g_goal, h) };
+    let u: Vec<f32> = k.iter().flat_map(|&k| (0..h).map(move |r| (r as f32 / k.max(1) as f32).min(1.0))).collect();
+    let u = Tensor::<3>::from_data(TensorData::new(u, [k.len(), h, 1]), &g0.device());
+    let (a, b) = (g0.clone().unsqueeze_dim::<3>(1), g_goal.clone().unsqueeze_dim::<3>(1));
+    a.clone() + (b - a) * u
+}
+
+/// (B, h, 1) mask: 1 on the rows before row `k[i]` of sequence i, 0 from it on.
+fn before_rows(k: &[usize], h: usize, device: &Device) -> Tensor<3> {
+    let m: Vec<f32> = k.iter().flat_map(|&k| (0..h).map(move |r| if r < k { 1.0 } else { 0.0 })).collect();
+    Tensor::from_data(TensorData::new(m, [k.len(), h, 1]), device)
+}
+
 /// ε_θ's input: x (B, H, C), with the context's channels after its own when there is one.
 fn with_context(x: Tensor<3>, context: Option<&Tensor<3>>) -> Tensor<3> {
     match context {
@@ -336,4 +415,45 @@ fn with_context(x: Tensor<3>, context: Option<&Tensor<3>>) -> Tensor<3> {
 fn endpoints_of(g: &Tensor<3>) -> Inpaint {
     let [_, h, _] = g.dims();
     Inpaint::endpoints(row(g, 0), row(g, h - 1), h)
+}
+
+/// Per row of probabilities `p` (B, K): the smallest class k ∈ 1 … K whose cumulative probability
+/// reaches `q` (K when rounding leaves the sum below q).
+fn quantile_class(p: Tensor<2>, q: f64) -> Tensor<1> {
+    let [_, classes] = p.dims();
+    let below = p.cumsum(1).lower_elem(q).int().sum_dim(1).float().squeeze_dim::<1>(1);
+    below.add_scalar(1.0).clamp_max(classes as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{before_rows, paced_line, quantile_class};
+    use burn::prelude::*;
+
+    #[test]
+    fn a_paced_line_reaches_the_goal_at_its_row_and_holds_it() {
+        let device = crate::nn::device::DeviceSpec::Cpu.device();
+        let g0 = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0], [1, 2]), &device);
+        let g1 = Tensor::<2>::from_data(TensorData::new(vec![4.0f32, -4.0], [1, 2]), &device);
+        let v = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
+        let paced = v(paced_line(&g0, &g1, 6, Some(&[2])));
+        assert_eq!(paced, vec![0.0, 0.0, 2.0, -2.0, 4.0, -4.0, 4.0, -4.0, 4.0, -4.0, 4.0, -4.0]);
+        let full = v(paced_line(&g0, &g1, 5, None));
+        assert_eq!(full, vec![0.0, 0.0, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0]);
+        assert_eq!(v(before_rows(&[2, 4], 4, &device)), vec![1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn the_quantile_class_is_the_first_whose_cumulative_probability_reaches_q() {
+        let device = crate::nn::device::DeviceSpec::Cpu.device();
+        let p = Tensor::<2>::from_data(
+            TensorData::new(vec![0.1f32, 0.2, 0.4, 0.3, 0.5, 0.4999, 0.0, 0.0], [2, 4]),
+            &device,
+        );
+        let k = |q: f64| quantile_class(p.clone(), q).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(k(0.05), vec![1.0, 1.0]);
+        assert_eq!(k(0.3), vec![2.0, 1.0]);
+        assert_eq!(k(0.31), vec![3.0, 1.0]);
+        assert_eq!(k(1.0), vec![4.0, 4.0], "a sum rounded below q ends at the last class");
+    }
 }
