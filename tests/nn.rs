@@ -981,7 +981,9 @@ fn a_plans_support_is_its_least_supported_rows_distance_to_the_data() {
         .collect();
     let scores: Vec<Vec<f32>> = candidates.iter().map(|p| to_vec(plan_support(p.clone(), &bank))).collect();
     let opts = PlannerConfig { candidates: 3, candidate_score: CandidateScore::Support, ..cfg.planner.clone() };
-    let plan = d.plan_among(x0.clone(), x0.clone(), &opts, &mut Noise::Shared(&mut rng(43)), Some(&bank)).unwrap();
+    let plan = d.milestones_of(
+        d.sample_plan(x0.clone(), x0.clone(), &opts, &mut Noise::Shared(&mut rng(43)), Some(&bank)).unwrap(),
+    );
     for i in 0..b {
         let best = (0..3).max_by(|&j, &k| scores[j][i].total_cmp(&scores[k][i])).unwrap();
         let want = to_vec(d.encode(&Obs::State(candidates[best].clone().narrow(0, i, 1).narrow(1, 1, h - 1))));

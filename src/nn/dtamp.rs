@@ -128,27 +128,16 @@ impl Dtamp {
     /// g_goal. Each half of a planned code is L2-renormalised; a planned state is encoded by the goal
     /// encoders. Use a `valid()` model for speed.
     /// With `opts.candidates` > 1 (state space only) that many plans are sampled one after another
-    /// and each pair keeps the best by `opts.candidate_score` ([`Dtamp::plan_among`]).
+    /// and each pair keeps the best by `opts.candidate_score` ([`Dtamp::sample_plan`]).
     pub fn plan(&self, x0: Tensor<2>, x_goal: Tensor<2>, opts: &PlannerConfig, noise: &mut Noise) -> Result<Tensor<3>> {
-        self.plan_among(x0, x_goal, opts, noise, None)
-    }
-
-    /// [`Dtamp::plan`], the candidates scored against `support` (normalised training states (N, C))
-    /// when `opts.candidate_score` is "support" ([`plan_support`]), else by [`Dtamp::plan_feasibility`].
-    pub fn plan_among(
-        &self,
-        x0: Tensor<2>,
-        x_goal: Tensor<2>,
-        opts: &PlannerConfig,
-        noise: &mut Noise,
-        support: Option<&Tensor<2>>,
-    ) -> Result<Tensor<3>> {
-        Ok(self.milestones_of(self.sample_plan(x0, x_goal, opts, noise, support)?))
+        Ok(self.milestones_of(self.sample_plan(x0, x_goal, opts, noise, None)?))
     }
 
     /// The planner's sampled rows (B, H, C) in planning space, row 0 the start (codes, or with
     /// `diffusion.space = "state"` normalised states), before [`Dtamp::milestones_of`] turns them
-    /// into milestones; the candidates chosen as in [`Dtamp::plan_among`].
+    /// into milestones. With `opts.candidates` > 1 the candidates are scored against `support`
+    /// (normalised training states (N, C)) when `opts.candidate_score` is "support"
+    /// ([`plan_support`]), else by [`Dtamp::plan_feasibility`].
     pub fn sample_plan(
         &self,
         x0: Tensor<2>,
